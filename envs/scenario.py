@@ -1,0 +1,88 @@
+"""A scenario: what one rollout is asked to do (target-speed schedule, averaging windows, terrain, push).
+
+Scenarios are vmapped beside the population: every field is an array of fixed shape. A schedule
+has `n_seg` segments; segment k starts at `seg_start[k]` (seg_start[0] = 0) and asks for
+`v_tgt[k]`. The speed actually run in segment k is averaged over [win_start[k], win_end[k]].
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from neuromech import terrain as terrain_mod
+
+
+@struct.dataclass
+class Scenario:
+    """Fields (shapes, units):
+      v_tgt:     (n_seg,) m/s, target speed per segment
+      seg_start: (n_seg,) s, start of each segment (seg_start[0] = 0)
+      win_start: (n_seg,) s, start of the v_avg window of each segment
+      win_end:   (n_seg,) s, end of the v_avg window of each segment
+      terrain:   (n_knots,) m, ground height at `terrain.KNOTS_X`
+      push_f:    (n_seg,) N, horizontal force on the trunk (forward +) during the push window
+      push_start:(n_seg,) s, push window start per segment
+      push_end:  (n_seg,) s, push window end per segment
+    """
+
+    v_tgt: jnp.ndarray
+    seg_start: jnp.ndarray
+    win_start: jnp.ndarray
+    win_end: jnp.ndarray
+    terrain: jnp.ndarray
+    push_f: jnp.ndarray
+    push_start: jnp.ndarray
+    push_end: jnp.ndarray
+
+    @property
+    def n_seg(self) -> int:
+        return self.v_tgt.shape[-1]
+
+
+def target_speed(sc: Scenario, t: jnp.ndarray) -> jnp.ndarray:
+    """v_tgt at time t (s): the target of the last segment that has started."""
+    k = jnp.sum(t >= sc.seg_start) - 1
+    return sc.v_tgt[jnp.clip(k, 0, sc.n_seg - 1)]
+
+
+def push_force(sc: Scenario, t: jnp.ndarray) -> jnp.ndarray:
+    """External horizontal trunk force at time t (N): sum of the active push windows."""
+    on = (t >= sc.push_start) & (t < sc.push_end)
+    return jnp.sum(jnp.where(on, sc.push_f, 0.0))
+
+
+def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_end: float,
+         settle: float = 4.0, rough_seed: int | None = None, rough_start: float = 10.0,
+         push_f: Sequence[float] | None = None, push_start: Sequence[float] | None = None,
+         push_end: Sequence[float] | None = None) -> Scenario:
+    """Build a scenario on the host.
+
+    v_avg windows: each segment is averaged from `settle` s after its start (or its start, if the
+    segment is shorter than `settle`... then from its midpoint) to its end (t_end for the last).
+    `rough_seed=None` gives flat ground; otherwise a 10 m section of +-2 cm roughness from the seed
+    starting at `rough_start` m (paper §II-C).
+    """
+    v = np.asarray(v_tgt, dtype=np.float32).reshape(-1)
+    n = v.size
+    starts = np.zeros(n, np.float32) if seg_start is None else np.asarray(seg_start, np.float32).reshape(-1)
+    if starts.size != n or starts[0] != 0.0 or np.any(np.diff(starts) <= 0):
+        raise ValueError(f"seg_start must have {n} increasing entries starting at 0, got {starts.tolist()}")
+    ends = np.append(starts[1:], np.float32(t_end))
+    if np.any(ends <= starts):
+        raise ValueError(f"t_end = {t_end} s must be after the last segment start {float(starts[-1])} s")
+    w0 = np.where(ends - starts > settle, starts + settle, 0.5 * (starts + ends)).astype(np.float32)
+    h = terrain_mod.flat() if rough_seed is None else terrain_mod.rough(rough_seed, x_start=rough_start)
+
+    def seg(vals, default):
+        a = np.full(n, default, np.float32) if vals is None else np.asarray(vals, np.float32).reshape(-1)
+        if a.size != n:
+            raise ValueError(f"push arrays need {n} entries (one per segment), got {a.size}")
+        return a
+
+    return Scenario(v_tgt=jnp.asarray(v), seg_start=jnp.asarray(starts), win_start=jnp.asarray(w0),
+                    win_end=jnp.asarray(ends), terrain=jnp.asarray(h, jnp.float32),
+                    push_f=jnp.asarray(seg(push_f, 0.0)), push_start=jnp.asarray(seg(push_start, 0.0)),
+                    push_end=jnp.asarray(seg(push_end, 0.0)))

@@ -1,0 +1,45 @@
+"""Soft joint limits on the inner angles (facts §1.3, NT-lib "Overextension/Overflexion Joint Limit").
+
+tau = -c dphi (1 + sigma dphi_dot / w_max) beyond a limit (sigma = +1 upper, -1 lower), zero when
+not engaged or when relaxing faster than w_max. The damping part, c |dphi| / w_max, is returned
+as a coefficient too, so the skeleton step can take it implicitly (it reaches ~1e3 N m s/rad per
+rad of penetration, far beyond what explicit Euler tolerates on the 0.013 kg m^2 foot).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from neuromech.body import JointLimits
+
+_INF = np.inf
+
+
+@struct.dataclass
+class LimitConsts:
+    lo: jnp.ndarray  # (3,) rad lower limit per joint [hip, knee, ankle] (-inf = none)
+    hi: jnp.ndarray  # (3,) rad upper limit
+    c: float = struct.field(pytree_node=False, default=JointLimits.c)
+    w_max: float = struct.field(pytree_node=False, default=JointLimits.w_max)
+
+    @staticmethod
+    def from_body(jl: JointLimits, dtype=jnp.float32) -> "LimitConsts":
+        return LimitConsts(lo=jnp.asarray([-_INF, -_INF, jl.ankle_lo], dtype),
+                           hi=jnp.asarray([jl.hip_hi, jl.knee_hi, jl.ankle_hi], dtype),
+                           c=jl.c, w_max=jl.w_max)
+
+
+def _one_side(lc: LimitConsts, dphi, rate, sigma):
+    """Torque and damping coefficient of one limit side for penetration dphi (signed) and rate."""
+    engaged = sigma * dphi > 0.0
+    tau = -lc.c * dphi * (1.0 + sigma * rate / lc.w_max)
+    on = engaged & (tau * sigma <= 0.0)  # relaxing faster than w_max gives zero, as in the law
+    return jnp.where(on, tau, 0.0), jnp.where(on, lc.c * jnp.abs(dphi) / lc.w_max, 0.0)
+
+
+def torques(lc: LimitConsts, phi: jnp.ndarray, rate: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Limit torques (2, 3) N m on the inner angles and their damping -dtau/drate (2, 3) N m s/rad."""
+    up, b_up = _one_side(lc, jnp.where(jnp.isfinite(lc.hi), phi - lc.hi, -1.0), rate, 1.0)
+    down, b_dn = _one_side(lc, jnp.where(jnp.isfinite(lc.lo), phi - lc.lo, 1.0), rate, -1.0)
+    return up + down, b_up + b_dn

@@ -1,0 +1,106 @@
+"""Checkpoints of a search (orbax) and atomic result files.
+
+A checkpoint at step g holds the state after g completed generations: the evosax states, the
+best-so-far (z, J, branch, measures), the run key (checked against the seed on restore), and a JSON
+part (`meta`: the history rows, elapsed wall time, anything the caller adds). Resuming from step g
+runs generation g next with key fold_in(k_run, g), so a killed and resumed search ends
+bit-identical to one never killed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+
+def _manager(directory: Path, keep: int) -> ocp.CheckpointManager:
+    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
+    return ocp.CheckpointManager(Path(directory).absolute(), options=opts)
+
+
+def save(directory: Path, step: int, state: Any, key, meta: dict, keep: int = 3) -> None:
+    """Write checkpoint `step` (completed generations) and wait until it is on disk.
+
+    state: a `SearchState` (any pytree of arrays); key: the run key; meta: JSON-serialisable dict.
+    Orbax writes into a temporary folder and renames it when complete, so a kill mid-save leaves
+    the previous checkpoint as the latest.
+    """
+    with _manager(directory, keep) as mngr:
+        mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave({"search": state, "key": key}),
+                                                meta=ocp.args.JsonSave(meta)), force=True)
+        mngr.wait_until_finished()
+
+
+def latest_step(directory: Path) -> int | None:
+    """The newest complete checkpoint step in `directory`, or None."""
+    if not Path(directory).is_dir():
+        return None
+    with _manager(directory, 1) as mngr:
+        return mngr.latest_step()
+
+
+def restore(directory: Path, template: Any, key, step: int | None = None) -> tuple[int, Any, dict]:
+    """(step, state, meta) from `directory` (latest step unless given).
+
+    template: a state of the same structure (e.g. `Search.init()`), used for shapes and dtypes;
+    key: the run key the caller expects; ValueError if the checkpoint was written with another one
+    (another seed) or none exists.
+    """
+    step = latest_step(directory) if step is None else step
+    if step is None:
+        raise ValueError(f"no checkpoint in {directory}")
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"search": template, "key": key})
+    with _manager(directory, 1) as mngr:
+        got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                         meta=ocp.args.JsonRestore()))
+    k_saved = np.asarray(jax.random.key_data(got.state["key"]))
+    if not np.array_equal(k_saved, np.asarray(jax.random.key_data(key))):
+        raise ValueError(f"checkpoint {directory}/{step} was written with another seed (run key differs)")
+    return step, got.state["search"], dict(got.meta)
+
+
+# ---------------------------------------------------------------- atomic files
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder and os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Atomic JSON (indent 2, a trailing newline)."""
+    write_atomic(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
+
+
+def atomic_via(path: Path, writer) -> None:
+    """Atomic write through a function `writer(tmp_path)` that writes a file itself (e.g. wparams.save).
+
+    The temporary file keeps `path`'s suffix, in case the writer checks it.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        writer(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,182 @@
+"""The costs of the paper: J(w) of Eq. (2) and J_acc, J_dec of Eq. (3), every branch a function.
+
+Everything here is written for ONE rollout member (the search vmaps it). Inputs are read from a
+`Measures`-like object (duck-typed, `envs.measures.Measures` in the real run) with the fields
+
+    fallen () bool, x_fall () m, t_ds () s, v_avg (n_seg,) m/s, cost_of_transport () J/(kg m),
+    d_steady () (measures' unit), t_reach (n_seg,) s after the start of each segment, n_steps () int
+
+and a `Scenario`-like object with `v_tgt (n_seg,)` m/s, `seg_start (n_seg,)` s, `win_end (n_seg,)` s.
+`t_ds` and `d_steady` may also come per window, shape (n_seg,): they are summed (value) and
+max-reduced (branch selection), which is the same thing for scalars.
+
+Branch codes (also logged per generation):
+    SUCCESS   0  Eq. (3a): steady run and every window within `v_tol` of its target
+    STEADY    1  Eq. (2a) / (3b)
+    DOUBLE    2  Eq. (2b): a double-stance phase (walking, not running)
+    NONSTEADY 3  Eq. (2c): d_steady above `d_steady_max`, or fewer than `min_steps` steps
+    FALL      4  Eq. (2d): fallen, or ANY used measure non-finite (then x_fall = 0)
+
+CHOICE: each branch's variable part is clipped to [0, SPAN] with SPAN = 0.999 c0, so the branches
+never overlap: (3a) < (3b) <= (2a) < (2b) < (2c) < (2d) holds for every input, which the paper only
+assumes ("c0 = 1e3 is large enough"). Every returned cost is finite; the worst is 3 c0 (a fall at
+x_fall = 0, also the penalty for non-finite measures).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+C0 = 1e3  # paper Eq. (2): branch offset
+C1 = 100.0  # paper Eq. (2): weight of the speed error (2a) and the double-stance time (2b)
+SPAN = 0.999 * C0  # CHOICE: clip of each branch's variable part (keeps the branches ordered)
+PENALTY = 3 * C0  # a fall at x_fall = 0: the cost of a non-finite rollout
+
+SUCCESS, STEADY, DOUBLE, NONSTEADY, FALL = 0, 1, 2, 3, 4
+BRANCH_NAMES = ("success", "steady", "double_stance", "non_steady", "fall")
+
+
+@dataclasses.dataclass(frozen=True)
+class Thresholds:
+    """Branch-selection thresholds (static, hashable).
+
+    d_steady_max: non-steady when `d_steady` exceeds this (unit of `Measures.d_steady`).
+    min_steps:    non-steady when the rollout made fewer steps than this.
+    t_ds_max:     s; double stance when `t_ds` exceeds this (0: any double support counts).
+    v_tol:        m/s; Eq. (3) success when every |v_avg,i - v_tgt,i| < v_tol (paper: 0.05).
+    """
+
+    d_steady_max: float = 0.1
+    min_steps: int = 6
+    t_ds_max: float = 0.0
+    v_tol: float = 0.05
+
+
+def _term(x):
+    """The variable part of a branch, clipped to [0, SPAN] (see CHOICE above)."""
+    return jnp.clip(x, 0.0, SPAN)
+
+
+def _speed_error(v_avg, v_tgt):
+    """sum_i |v_avg,i - v_tgt,i| (m/s) over the averaging windows."""
+    return jnp.sum(jnp.abs(v_avg - v_tgt))
+
+
+# ---------------------------------------------------------------- the branches, each a function
+def steady_run(v_avg, v_tgt, c_e):
+    """Eq. (2a): c1 |v_avg - v_tgt| + C_E.  v_avg, v_tgt (n_seg,) m/s; c_e () cost of transport."""
+    return _term(C1 * _speed_error(v_avg, v_tgt) + c_e)  # paper Eq. (2a)
+
+
+def double_stance(t_ds, v_avg, v_tgt):
+    """Eq. (2b): c0 + c1 t_DS + |v_avg - v_tgt|.  t_ds () or (n_seg,) s."""
+    return C0 + _term(C1 * jnp.sum(t_ds) + _speed_error(v_avg, v_tgt))  # paper Eq. (2b)
+
+
+def non_steady(d_steady):
+    """Eq. (2c): 2 c0 + d_steady."""
+    return 2 * C0 + _term(jnp.sum(d_steady))  # paper Eq. (2c)
+
+
+def fall(x_fall):
+    """Eq. (2d): 3 c0 - x_fall.  x_fall () m, distance run before the fall."""
+    return 3 * C0 - _term(x_fall)  # paper Eq. (2d)
+
+
+def speed_change(dt_reach):
+    """Eq. (3a): -c0 + dt.  dt_reach () s, time to reach the new target(s)."""
+    return -C0 + _term(dt_reach)  # paper Eq. (3a)
+
+
+def steady_windows(v_avg, v_tgt):
+    """Eq. (3b): |v_avg,1 - v_tgt,1| + |v_avg,2 - v_tgt,2| (summed over all windows)."""
+    return _term(_speed_error(v_avg, v_tgt))  # paper Eq. (3b)
+
+
+# ---------------------------------------------------------------- inputs, branch selection
+def _finite(m):
+    """() bool: every measure the costs read is finite."""
+    parts = (m.x_fall, m.t_ds, m.v_avg, m.cost_of_transport, m.d_steady)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(jnp.asarray(p))) for p in parts]))
+
+
+def _clean(x):
+    """x with non-finite entries set to 0 (only reached through a branch that is not selected)."""
+    x = jnp.asarray(x, jnp.float32)
+    return jnp.where(jnp.isfinite(x), x, 0.0)
+
+
+def branch_w(m, th: Thresholds = Thresholds()):
+    """() int32 branch code of Eq. (2): fall, else non-steady, else double stance, else steady."""
+    fell = jnp.asarray(m.fallen, bool) | ~_finite(m)
+    unsteady = (jnp.max(_clean(m.d_steady)) > th.d_steady_max) | (m.n_steps < th.min_steps)
+    ds = jnp.max(_clean(m.t_ds)) > th.t_ds_max
+    code = jnp.where(ds, DOUBLE, STEADY)
+    code = jnp.where(unsteady, NONSTEADY, code)
+    return jnp.where(fell, FALL, code).astype(jnp.int32)
+
+
+def branch_change(m, sc, th: Thresholds = Thresholds()):
+    """() int32 branch code of Eq. (3): SUCCESS when steady and every window within v_tol."""
+    b = branch_w(m, th)
+    hit = jnp.all(jnp.abs(_clean(m.v_avg) - sc.v_tgt) < th.v_tol)
+    return jnp.where((b == STEADY) & hit, SUCCESS, b).astype(jnp.int32)
+
+
+def reach_time(m, sc):
+    """() s: Delta t of Eq. (3a), the time to reach the target of every segment after the first.
+
+    Reads `t_reach[k]` (s after segment k starts). CHOICE: a target never reached (non-finite or
+    negative t_reach) counts the whole segment (win_end[k] - seg_start[k]). For two segments this
+    is the time to reach the second target, as in the paper.
+    """
+    t = jnp.asarray(m.t_reach, jnp.float32)[1:]
+    dur = (sc.win_end - sc.seg_start)[1:]
+    ok = jnp.isfinite(t) & (t >= 0.0)
+    return jnp.sum(jnp.where(ok, t, dur))
+
+
+def _fall_value(m):
+    """Eq. (2d) with x_fall = 0 when any measure is non-finite."""
+    x = jnp.where(_finite(m), _clean(m.x_fall), 0.0)
+    return fall(x)
+
+
+def _upper_branches(m, sc):
+    """Eq. (2b), (2c), (2d) values (the shared tail of Eq. (2) and Eq. (3c))."""
+    v_avg = _clean(m.v_avg)
+    return (double_stance(_clean(m.t_ds), v_avg, sc.v_tgt), non_steady(_clean(m.d_steady)),
+            _fall_value(m))
+
+
+# ---------------------------------------------------------------- the costs
+def J_w(m, sc, th: Thresholds = Thresholds()):
+    """() cost of Eq. (2) for one rollout; finite for every input."""
+    a = steady_run(_clean(m.v_avg), sc.v_tgt, _clean(m.cost_of_transport))
+    values = jnp.stack((a, a) + _upper_branches(m, sc))  # slot SUCCESS unused by Eq. (2)
+    return values[branch_w(m, th)]
+
+
+def J_change(m, sc, th: Thresholds = Thresholds()):
+    """() cost of Eq. (3) for one speed-change rollout; (3c) is Eq. (2b-d) on all windows.
+
+    `sc.v_tgt` holds the schedule (v_tgt,1, v_tgt,2, ...); Delta t is `reach_time`.
+    """
+    a = speed_change(reach_time(m, sc))
+    b = steady_windows(_clean(m.v_avg), sc.v_tgt)
+    values = jnp.stack((a, b) + _upper_branches(m, sc))
+    return values[branch_change(m, sc, th)]
+
+
+J_acc = J_change  # paper Eq. (3) on the acceleration rollout (v_tgt = (2.4, 3.9))
+J_dec = J_change  # the same equation on the deceleration rollout (v_tgt = (3.9, 2.4))
+
+
+def cost_and_branch(kind: str, m, sc, th: Thresholds = Thresholds()):
+    """(J (), branch ()) for one rollout; kind "w" -> Eq. (2), "change" -> Eq. (3)."""
+    if kind == "w":
+        return J_w(m, sc, th), branch_w(m, th)
+    if kind == "change":
+        return J_change(m, sc, th), branch_change(m, sc, th)
+    raise ValueError(f"cost kind must be 'w' or 'change', got {kind!r}")

@@ -1,0 +1,222 @@
+"""The CMA-ES loop (evosax): one jitted generation = ask -> map -> one batched rollout -> cost -> tell.
+
+Layout. A search problem runs `n_search` independent searches at once (one per target speed in a
+sweep; 1 otherwise), vmapped over their ES states. Each search is scored on `n_per` scenarios (terrain
+seeds, or the acceleration and deceleration schedules). All rollouts of a generation go through ONE
+call of the injected
+
+    evaluate(w (pop, C, n_seg, 64), dc (pop, C, 5)) -> Measures (pop, C),   C = n_search * n_per,
+
+where column c = s * n_per + j holds candidate p of search s on scenario j. The cost of a candidate
+is sum_j weight[j] * J(measures[p, c], scenario[c]) with J Eq. (2) ("w") or Eq. (3) ("change").
+A non-finite cost becomes `costs.PENALTY` (never a crash, never NaN in the ES).
+
+Randomness: root = key(seed) is split into k_init and k_run; generation g uses fold_in(k_run, g),
+split into k_ask and k_tell (then one key per search). A resumed run therefore makes the same draws.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from evosax.algorithms import CMA_ES, Sep_CMA_ES
+from flax import struct
+
+from optim import costs
+
+ALGORITHMS = {"CMA_ES": CMA_ES, "Sep_CMA_ES": Sep_CMA_ES}
+N_BRANCH = len(costs.BRANCH_NAMES)
+
+
+@struct.dataclass
+class Problem:
+    """What is searched and how it is scored.
+
+    pmap:   a stacked parameter map (`optim.maps`), leading axis n_search; `apply(z, v_seg)`.
+    sc:     scenarios (any pytree with v_tgt (C, n_seg) m/s, seg_start, win_end (C, n_seg) s).
+    weight: (n_per,) weight of each of a search's scenarios in its cost.
+    kind:   static, "w" (Eq. (2)) or "change" (Eq. (3)).
+    th:     static `costs.Thresholds`.
+    """
+
+    pmap: Any
+    sc: Any
+    weight: jax.Array
+    kind: str = struct.field(pytree_node=False, default="w")
+    th: costs.Thresholds = struct.field(pytree_node=False, default=costs.Thresholds())
+
+    @property
+    def n_search(self) -> int:
+        return jax.tree.leaves(self.pmap)[0].shape[0]
+
+    @property
+    def n_per(self) -> int:
+        return self.weight.shape[0]
+
+    @property
+    def n_z(self) -> int:
+        return jax.tree.map(lambda x: x[0], self.pmap).n_z
+
+    def check(self) -> "Problem":
+        """ValueError when the scenario count does not match n_search * n_per."""
+        c = self.sc.v_tgt.shape[0]
+        if c != self.n_search * self.n_per:
+            raise ValueError(f"{c} scenarios, but n_search * n_per = {self.n_search} * {self.n_per}")
+        if self.kind not in ("w", "change"):
+            raise ValueError(f"Problem.kind must be 'w' or 'change', got {self.kind!r}")
+        return self
+
+
+@struct.dataclass
+class SearchState:
+    """es: evosax state (leading n_search); best_z (S, n_z); best_J (S,); best_branch (S,) int32;
+    best_m: Measures of the best-so-far candidate (S, n_per)."""
+
+    es: Any
+    best_z: jax.Array
+    best_J: jax.Array
+    best_branch: jax.Array
+    best_m: Any
+
+
+@struct.dataclass
+class GenLog:
+    """Per search (S,): best and mean J of this generation, step size, best so far; branch counts (S, 5)."""
+
+    best: jax.Array
+    mean: jax.Array
+    sigma: jax.Array
+    best_so_far: jax.Array
+    branches: jax.Array
+
+
+def _third_party():
+    """evosax relies on rank promotion: allow it there even when tests make it raise elsewhere."""
+    return jax.numpy_rank_promotion("allow")
+
+
+def _split_cols(x, S: int, n_per: int):
+    """(P, S*n_per, ...) -> (S, P, n_per, ...)."""
+    x = x.reshape((x.shape[0], S, n_per) + x.shape[2:])
+    return jnp.swapaxes(x, 0, 1)
+
+
+def evaluate_population(problem: Problem, evaluate: Callable, z):
+    """Score z (S, P, n_z): returns J (S, P) finite, branch (S, P) int32, measures (S, P, n_per)."""
+    S, P, n_per = z.shape[0], z.shape[1], problem.n_per
+    v = problem.sc.v_tgt.reshape((S, n_per) + problem.sc.v_tgt.shape[1:])  # (S, n_per, n_seg)
+    with jax.named_scope("param_map"):
+        per_sc = jax.vmap(lambda pm, zz, vv: pm.apply(zz, vv), in_axes=(None, None, 0))  # over n_per
+        per_pop = jax.vmap(per_sc, in_axes=(None, 0, None))  # over P
+        w, dc = jax.vmap(per_pop)(problem.pmap, z, v)  # (S, P, n_per, n_seg, n), (S, P, n_per, 5)
+        to_cols = lambda x: jnp.swapaxes(x, 0, 1).reshape((P, S * n_per) + x.shape[3:])
+    with jax.named_scope("rollout"):
+        m = evaluate(to_cols(w), to_cols(dc))  # Measures (P, C)
+    m = jax.tree.map(lambda x: _split_cols(x, S, n_per), m)  # (S, P, n_per)
+    with jax.named_scope("cost"):
+        sc = jax.tree.map(lambda x: x.reshape((S, n_per) + x.shape[1:]), problem.sc)
+        one = lambda mm, ss: costs.cost_and_branch(problem.kind, mm, ss, problem.th)
+        over_sc = jax.vmap(one)  # n_per
+        over_pop = jax.vmap(over_sc, in_axes=(0, None))
+        Jc, bc = jax.vmap(over_pop)(m, sc)  # (S, P, n_per)
+        J = jnp.sum(Jc * problem.weight[None, None, :], axis=-1)
+        J = jnp.where(jnp.isfinite(J), J, costs.PENALTY).astype(jnp.float32)
+        branch = jnp.max(bc, axis=-1).astype(jnp.int32)  # a candidate's worst scenario
+    return J, branch, m
+
+
+class Search:
+    """CMA-ES over `problem` with the injected batched rollout `evaluate` (see module docstring).
+
+    population: candidates per search per generation; sigma0: initial step size in z units;
+    seed: root of every key; algorithm: "CMA_ES" or "Sep_CMA_ES".
+    """
+
+    def __init__(self, problem: Problem, evaluate: Callable, *, population: int, sigma0: float,
+                 seed: int, algorithm: str = "CMA_ES"):
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {sorted(ALGORITHMS)}, got {algorithm!r}")
+        if population < 2:
+            raise ValueError(f"population must be at least 2, got {population}")
+        self.problem = problem.check()
+        self.evaluate = evaluate
+        self.population = int(population)
+        self.es = ALGORITHMS[algorithm](population_size=self.population,
+                                        solution=jnp.zeros(problem.n_z, jnp.float32))
+        self.es_params = self.es.default_params.replace(std_init=jnp.asarray(sigma0, jnp.float32))
+        self.k_init, self.k_run = jax.random.split(jax.random.key(seed))
+        donate = () if jax.default_backend() == "cpu" else (0,)  # CPU cannot donate
+        self._generation = jax.jit(self._generation_fn, donate_argnums=donate)
+        self.n_traces = 0  # how often the generation was traced (should stay 1 per search)
+
+    # ------------------------------------------------------------ state
+    def init(self) -> SearchState:
+        """Fresh state: ES mean at z = 0 (the initial parameters), nothing evaluated yet."""
+        S, n_z = self.problem.n_search, self.problem.n_z
+        keys = jax.random.split(self.k_init, S)
+        with _third_party():
+            es = jax.vmap(self.es.init, in_axes=(0, 0, None))(keys, jnp.zeros((S, n_z), jnp.float32),
+                                                              self.es_params)
+        es = jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), es)  # no weak types: one trace
+        z = jax.ShapeDtypeStruct((S, self.population, n_z), jnp.float32)
+        shapes = jax.eval_shape(lambda zz: evaluate_population(self.problem, self.evaluate, zz)[2], z)
+        best_m = jax.tree.map(lambda s: jnp.zeros((S,) + s.shape[2:], s.dtype), shapes)
+        return SearchState(es=es, best_z=jnp.zeros((S, n_z), jnp.float32),
+                           best_J=jnp.full((S,), jnp.inf, jnp.float32),
+                           best_branch=jnp.full((S,), costs.FALL, jnp.int32), best_m=best_m)
+
+    def key(self, g: int):
+        """The key of generation g (never reused)."""
+        return jax.random.fold_in(self.k_run, g)
+
+    # ------------------------------------------------------------ one generation (jitted)
+    def _generation_fn(self, state: SearchState, key):
+        self.n_traces += 1  # runs only while tracing
+        S = self.problem.n_search
+        k_ask, k_tell = jax.random.split(key)
+        with jax.named_scope("ask"), _third_party():
+            z, es = jax.vmap(self.es.ask, in_axes=(0, 0, None))(jax.random.split(k_ask, S), state.es,
+                                                                 self.es_params)
+        J, branch, m = evaluate_population(self.problem, self.evaluate, z)
+        with jax.named_scope("tell"), _third_party():
+            es, _ = jax.vmap(self.es.tell, in_axes=(0, 0, 0, 0, None))(jax.random.split(k_tell, S), z,
+                                                                       J, es, self.es_params)
+        i = jnp.argmin(J, axis=1)  # (S,) best of this generation
+        take = lambda x: jnp.take_along_axis(x, i.reshape((S, 1) + (1,) * (x.ndim - 2)), axis=1)[:, 0]
+        J_g, better = take(J), take(J) < state.best_J
+        sel = lambda new, old: jnp.where(better.reshape((S,) + (1,) * (old.ndim - 1)), new, old)
+        state = SearchState(es=es, best_z=sel(take(z), state.best_z), best_J=sel(J_g, state.best_J),
+                            best_branch=sel(take(branch), state.best_branch),
+                            best_m=jax.tree.map(lambda a, b: sel(take(a), b), m, state.best_m))
+        counts = jnp.sum(branch[..., None] == jnp.arange(N_BRANCH)[None, None, :], axis=1).astype(jnp.int32)
+        log = GenLog(best=J_g, mean=jnp.mean(J, axis=1), sigma=es.std, best_so_far=state.best_J,
+                     branches=counts)
+        return state, log
+
+    def step(self, state: SearchState, g: int) -> tuple[SearchState, GenLog]:
+        """Run generation g (0-based) from `state` (which may be donated)."""
+        return self._generation(state, self.key(g))
+
+    def run(self, state: SearchState, start: int, stop: int,
+            on_generation: Callable[[int, SearchState, GenLog, float], None] | None = None) -> SearchState:
+        """Generations start..stop-1; `on_generation(g, state, log, seconds)` after each (host)."""
+        for g in range(start, stop):
+            t0 = time.perf_counter()
+            state, log = self.step(state, g)
+            log = jax.device_get(log)
+            if on_generation is not None:
+                on_generation(g, state, log, time.perf_counter() - t0)
+        return state
+
+    def mean(self, state: SearchState):
+        """(S, n_z) ES means."""
+        return state.es.mean
+
+
+def evaluate_point(problem: Problem, evaluate: Callable, z):
+    """Score one point per search, z (S, n_z): J (S,), branch (S,), measures (S, n_per). Jitted."""
+    f = jax.jit(lambda zz: evaluate_population(problem, evaluate, zz[:, None]))
+    J, b, m = f(jnp.asarray(z, jnp.float32))
+    return J[:, 0], b[:, 0], jax.tree.map(lambda x: x[:, 0], m)

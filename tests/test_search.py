@@ -1,0 +1,211 @@
+"""The CMA-ES loop through the real machinery (maps, costs, checkpoints) with a stand-in rollout."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from optim import checkpoint, costs, maps
+from optim.search import Problem, Search, evaluate_point, evaluate_population
+
+N = 6  # parameters of the synthetic table
+SPHERE_TOL = 0.05  # unit-range distance to the optimum after the budget (a converged CMA-ES is far closer)
+
+
+@pytest.fixture(autouse=True)
+def _strict_ranks():
+    with jax.numpy_rank_promotion("raise"):
+        yield
+
+
+@struct.dataclass
+class FakeMeasures:
+    fallen: jax.Array
+    x_fall: jax.Array
+    t_ds: jax.Array
+    v_avg: jax.Array
+    cost_of_transport: jax.Array
+    d_steady: jax.Array
+    t_reach: jax.Array
+    n_steps: jax.Array
+
+
+@struct.dataclass
+class FakeScenario:
+    v_tgt: jax.Array
+    seg_start: jax.Array
+    win_end: jax.Array
+
+
+def scenarios(v_list, n_seg=1):
+    v = jnp.asarray(np.repeat(np.asarray(v_list, np.float32)[:, None], n_seg, axis=1))
+    return FakeScenario(v_tgt=v, seg_start=jnp.zeros_like(v), win_end=jnp.full_like(v, 10.0))
+
+
+def space():
+    lo = np.array([-1.0, 0.0, 0.1, -2.0, 1.0, 0.5])
+    hi = np.array([1.0, 2.0, 10.0, 2.0, 3.0, 50.0])
+    log = np.array([False, False, True, False, False, True])
+    return maps.WSpace.from_arrays(lo, hi, log)
+
+
+def sphere_evaluate(w_star, nan_row=None):
+    """Stand-in rollout: steady running at the target with C_E = |u(w) - u(w*)|^2 in unit coordinates.
+
+    Under Eq. (2a) with v_avg = v_tgt the cost is exactly that sphere. `nan_row` makes candidate 0
+    return NaN measures (a blown-up rollout).
+    """
+    ws = space()
+
+    def evaluate(w, dc):  # w (P, C, n_seg, N), dc (P, C, 5)
+        u = jax.vmap(jax.vmap(ws.to_unit))(w[:, :, 0, :])
+        c_e = jnp.sum((u - ws.to_unit(w_star)[None, None]) ** 2, axis=-1)
+        if nan_row is not None:
+            c_e = c_e.at[0].set(jnp.nan)
+        P, C = c_e.shape
+        v = jnp.full((P, C, 1), 3.0)
+        return FakeMeasures(fallen=jnp.zeros((P, C), bool), x_fall=jnp.zeros((P, C)),
+                            t_ds=jnp.zeros((P, C)), v_avg=v, cost_of_transport=c_e,
+                            d_steady=jnp.zeros((P, C)), t_reach=jnp.zeros((P, C, 1)),
+                            n_steps=jnp.full((P, C), 20, jnp.int32))
+
+    return evaluate
+
+
+W0 = np.array([0.0, 1.0, 1.0, 0.0, 2.0, 5.0], np.float32)
+W_STAR = jnp.asarray([0.3, 1.4, 2.5, -0.6, 1.7, 12.0], jnp.float32)
+
+
+def w_problem(n_search=1, n_per=1):
+    pm = maps.stack([maps.WMap.centred(space(), W0)] * n_search)
+    return Problem(pmap=pm, sc=scenarios([3.0] * (n_search * n_per)),
+                   weight=jnp.full((n_per,), 1.0 / n_per, jnp.float32), kind="w")
+
+
+def run_search(problem, evaluate, generations, population=16, sigma0=0.1, seed=0):
+    s = Search(problem, evaluate, population=population, sigma0=sigma0, seed=seed)
+    return s, s.run(s.init(), 0, generations)
+
+
+def test_cma_es_solves_shifted_sphere_through_w_map_and_cost():
+    s, state = run_search(w_problem(), sphere_evaluate(W_STAR), generations=120)
+    w_best = maps.unstack(s.problem.pmap, 0).w(state.best_z[0])
+    d = np.abs(np.asarray(space().to_unit(w_best) - space().to_unit(W_STAR)))
+    assert d.max() < SPHERE_TOL
+    assert float(state.best_J[0]) < SPHERE_TOL ** 2
+    assert int(state.best_branch[0]) == costs.STEADY
+
+
+def test_sweep_runs_independent_searches_in_one_batched_rollout():
+    calls = []
+    inner = sphere_evaluate(W_STAR)
+
+    def evaluate(w, dc):
+        calls.append(w.shape)
+        return inner(w, dc)
+
+    s = Search(w_problem(n_search=3), evaluate, population=16, sigma0=0.1, seed=0)
+    state = s.init()  # (traces evaluate once for the shapes of the measures)
+    calls.clear()
+    state = s.run(state, 0, 60)
+    assert calls == [(16, 3, 1, N)]  # traced once: all three searches in one batched call
+    assert state.best_J.shape == (3,)
+    assert np.all(np.asarray(state.best_J) < 0.01)
+    # independent draws: the three searches did not produce identical best points
+    bz = np.asarray(state.best_z)
+    assert not np.array_equal(bz[0], bz[1]) and not np.array_equal(bz[1], bz[2])
+
+
+def test_generation_is_traced_once_for_the_whole_search():
+    s, _ = run_search(w_problem(), sphere_evaluate(W_STAR), generations=4)
+    assert s.n_traces == 1
+
+
+def test_non_finite_cost_becomes_penalty_and_never_the_best():
+    problem = w_problem()
+    z = jnp.zeros((1, 8, N), jnp.float32).at[0, 1:].set(0.01)
+    J, branch, _ = evaluate_population(problem, sphere_evaluate(W_STAR, nan_row=True), z)
+    assert float(J[0, 0]) == costs.PENALTY
+    assert int(branch[0, 0]) == costs.FALL
+    assert np.all(np.isfinite(np.asarray(J)))
+    s, state = run_search(problem, sphere_evaluate(W_STAR, nan_row=True), generations=10)
+    assert float(state.best_J[0]) < 1.0
+
+
+def test_cost_weights_average_scenarios_of_a_search():
+    problem = w_problem(n_search=2, n_per=2)
+    z = jnp.zeros((2, 4, N), jnp.float32)
+    J, _, m = evaluate_population(problem, sphere_evaluate(W_STAR), z)
+    u = space().to_unit(jnp.asarray(W0)) - space().to_unit(W_STAR)
+    assert m.cost_of_transport.shape == (2, 4, 2)
+    np.testing.assert_allclose(np.asarray(J), float(jnp.sum(u ** 2)), rtol=1e-6)
+
+
+def test_evaluate_point_scores_the_initial_parameters():
+    problem = w_problem()
+    J, b, m = evaluate_point(problem, sphere_evaluate(W_STAR), jnp.zeros((1, N)))
+    u = space().to_unit(jnp.asarray(W0)) - space().to_unit(W_STAR)
+    np.testing.assert_allclose(float(J[0]), float(jnp.sum(u ** 2)), rtol=1e-6)
+    assert m.v_avg.shape == (1, 1, 1)
+
+
+def test_dc_search_moves_only_the_selected_strategy():
+    pol = maps.k_from_w(space(), [3.0], [W0], v_ref=3.0)
+    pm = maps.stack([maps.DcMap.build(pol, ["C5"])])
+    target = np.deg2rad(25.0)
+
+    def evaluate(w, dc):  # cost: distance of C5 to 25 deg/(m/s), C1..C4 must stay 0
+        P, C = dc.shape[:2]
+        c_e = (dc[..., 4] - target) ** 2 + jnp.sum(dc[..., :4] ** 2, axis=-1)
+        return FakeMeasures(fallen=jnp.zeros((P, C), bool), x_fall=jnp.zeros((P, C)),
+                            t_ds=jnp.zeros((P, C)), v_avg=jnp.full((P, C, 1), 3.0),
+                            cost_of_transport=c_e, d_steady=jnp.zeros((P, C)),
+                            t_reach=jnp.zeros((P, C, 1)), n_steps=jnp.full((P, C), 20, jnp.int32))
+
+    problem = Problem(pmap=pm, sc=scenarios([3.0]), weight=jnp.ones((1,)), kind="w")
+    s, state = run_search(problem, evaluate, generations=40, population=8, sigma0=1.0)
+    dc = np.asarray(maps.unstack(pm, 0).dc(state.best_z[0]))
+    np.testing.assert_allclose(np.rad2deg(dc[4]), 25.0, atol=0.5)
+    assert np.all(dc[:4] == 0.0)
+
+
+def test_resumed_search_ends_bit_identical_to_uninterrupted(tmp_path):
+    problem, ev = w_problem(n_search=2), sphere_evaluate(W_STAR)
+    s1 = Search(problem, ev, population=8, sigma0=0.1, seed=7)
+    straight = s1.run(s1.init(), 0, 10)
+
+    s2 = Search(problem, ev, population=8, sigma0=0.1, seed=7)
+    half = s2.run(s2.init(), 0, 5)
+    checkpoint.save(tmp_path / "ck", 5, half, s2.k_run, {"history": [[1.5, 2.5]]})
+    del half, s2
+    s3 = Search(problem, ev, population=8, sigma0=0.1, seed=7)  # a fresh search object
+    step, restored, meta = checkpoint.restore(tmp_path / "ck", s3.init(), s3.k_run)
+    assert step == 5 and meta["history"] == [[1.5, 2.5]]
+    resumed = s3.run(restored, 5, 10)
+
+    for name, a, b in [("mean", straight.es.mean, resumed.es.mean), ("C", straight.es.C, resumed.es.C),
+                       ("sigma", straight.es.std, resumed.es.std), ("best_z", straight.best_z, resumed.best_z),
+                       ("best_J", straight.best_J, resumed.best_J)]:
+        assert np.array_equal(np.asarray(a), np.asarray(b)), name
+
+
+def test_restore_refuses_a_checkpoint_of_another_seed(tmp_path):
+    problem, ev = w_problem(), sphere_evaluate(W_STAR)
+    s = Search(problem, ev, population=8, sigma0=0.1, seed=1)
+    checkpoint.save(tmp_path / "ck", 1, s.run(s.init(), 0, 1), s.k_run, {})
+    other = Search(problem, ev, population=8, sigma0=0.1, seed=2)
+    with pytest.raises(ValueError, match="another seed"):
+        checkpoint.restore(tmp_path / "ck", other.init(), other.k_run)
+
+
+def test_atomic_write_replaces_whole_file_and_leaves_no_temporaries(tmp_path):
+    p = tmp_path / "a" / "x.json"
+    checkpoint.write_json(p, {"a": 1})
+    checkpoint.write_json(p, {"a": 2, "b": [1.5]})
+    assert p.read_text() == '{\n  "a": 2,\n  "b": [\n    1.5\n  ]\n}\n'
+    assert sorted(q.name for q in p.parent.iterdir()) == ["x.json"]
+    with pytest.raises(RuntimeError):
+        checkpoint.atomic_via(p, lambda tmp: (tmp.write_text("half"), (_ for _ in ()).throw(RuntimeError())))
+    assert p.read_text().startswith('{\n  "a": 2') and sorted(q.name for q in p.parent.iterdir()) == ["x.json"]
