@@ -19,6 +19,9 @@ CHOICES (constants below):
   s = [z, vx, theta, x_ankle_own - x, x_ankle_other - x] inside one window, / D_STEADY_SCALE;
   D_STEADY_FEW (and the cap) when a leg has fewer than 3 touch-downs inside the windows.
 - C_E = e_met / (body mass x x_fall) over the whole run; COT_NO_DISTANCE when x_fall <= X_MIN_COT.
+  Whether p_met includes basal power is the env's choice (`neuromech.metabolics.total_power`).
+- Scenario times are compared with a slack of TIME_EPS_FRAC x dt (float32 scenario vs step time).
+- t_reach uses V_REACH_TOL = 0.05 m/s on v_step, checked every step from seg_start[k] (and at init).
 """
 from __future__ import annotations
 
@@ -106,6 +109,8 @@ class Measures:
       n_d:           () int32, number of same-leg differences summed (each of N_STATE components)
       e_met:         () J, metabolic energy (integral of p_met) while upright
       t_reach:       (n_seg,) s, first t >= seg_start[k] with |v_step - v_tgt[k]| <= V_REACH_TOL
+                     (absolute time, inf if never; `dt_reach` is the same after the segment start)
+      seg_start:     (n_seg,) s, copy of the scenario's segment starts (for `dt_reach`)
       body_mass:     kg, static
     """
 
@@ -137,6 +142,7 @@ class Measures:
     n_d: jnp.ndarray
     e_met: jnp.ndarray
     t_reach: jnp.ndarray
+    seg_start: jnp.ndarray
     body_mass: float = struct.field(pytree_node=False, default=DEFAULT.seg.mass)
 
     @property
@@ -162,6 +168,11 @@ class Measures:
         enough = jnp.min(self.n_td_win, axis=-1) >= D_STEADY_MIN_TD
         rms = jnp.sqrt(self.d_sq_sum / (N_STATE * jnp.maximum(self.n_d, 1)).astype(f))
         return jnp.where(enough, jnp.minimum(rms, D_STEADY_FEW), jnp.asarray(D_STEADY_FEW, f))
+
+    @property
+    def dt_reach(self) -> jnp.ndarray:
+        """(n_seg,) s, t_reach - seg_start: time to reach each segment's target (inf if never)."""
+        return self.t_reach - self.seg_start
 
     @property
     def cost_of_transport(self) -> jnp.ndarray:
@@ -222,7 +233,7 @@ def init(info0: StepInfo, sc: Scenario, body_mass: float = DEFAULT.seg.mass) -> 
         v_avg=jnp.zeros((n,), f), t_ds=zero, t_flight=zero, s_td=jnp.zeros((2, N_STATE), f),
         k_td=jnp.full((2,), -1, i32), n_td_win=jnp.zeros((2,), i32), d_sq_sum=zero,
         n_d=jnp.zeros((), i32), e_met=zero, t_reach=jnp.where(reach, t0, jnp.inf).astype(f),
-        body_mass=float(body_mass))
+        seg_start=jnp.asarray(sc.seg_start, f), body_mass=float(body_mass))
 
 
 def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
@@ -309,7 +320,8 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
             v_step=v_step, step_len_last=step_len_last, step_len_sum=step_len_sum,
             n_steps_win=n_steps_win, x_ws=x_ws, reached_ws=reached_ws, reached_we=reached_we,
             v_avg=v_avg, t_ds=t_ds, t_flight=t_flight, s_td=s_td, k_td=k_td, n_td_win=n_td_win,
-            d_sq_sum=d_sq_sum, n_d=n_d, e_met=e_met, t_reach=t_reach, body_mass=m.body_mass)
+            d_sq_sum=d_sq_sum, n_d=n_d, e_met=e_met, t_reach=t_reach, seg_start=m.seg_start,
+            body_mass=m.body_mass)
         new = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), new, m)  # keep dtypes fixed
         out = tree_where(live, new, m)
         fell_now = ~m.fallen & down

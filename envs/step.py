@@ -81,7 +81,7 @@ class EnvConsts:
             raise ValueError(f"energy model {energy!r} is not one of 'umberger2003', 'wang2012'")
         aff = sensors.delay_steps(body, dt)
         eff = sensors.efferent_steps(body, dt)
-        return EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype), ctrl=reflex.CtrlConsts.from_body(body, dt),
+        return EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype),
                          aff_steps=jnp.asarray(aff), eff_steps=jnp.asarray(eff), n_aff=delay.length_for(aff),
                          n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body)
 
@@ -120,7 +120,9 @@ def _info(ec: EnvConsts, ps: physics.PhysState, sc: Scenario, t: jnp.ndarray, co
 def _met_power(ec: EnvConsts, stim, act, mo) -> jnp.ndarray:
     table = ec.body.mtu
     if ec.energy == "umberger2003":
-        p = metabolics.umberger2003(table, stim, act, mo.l_ce_norm, mo.v_ce_norm, mo.f_ce)
+        # heat floor on: with negative work counted, eccentric work can exceed the lengthening heat and
+        # a total below zero would let the search earn energy by braking (docs/measures.md)
+        p = metabolics.umberger2003(table, stim, act, mo.l_ce_norm, mo.v_ce_norm, mo.f_ce, heat_floor=True)
     else:
         p = metabolics.wang2012(table, stim, act, mo.l_ce_norm, mo.v_ce, mo.f_ce, mo.f_mtu)
     return metabolics.total_power(p, add_basal=ec.add_basal, body_mass=ec.body.seg.mass)

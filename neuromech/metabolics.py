@@ -143,6 +143,22 @@ def wang2012(table: MuscleTable, stim: jnp.ndarray, act: jnp.ndarray, l_ce_norm:
     return act_heat + maint + short + work
 
 
+MODELS = ("umberger2003", "wang2012")
+
+
+def power(table: MuscleTable, stim: jnp.ndarray, act: jnp.ndarray, mo, model: str = "umberger2003",
+          **kw) -> jnp.ndarray:
+    """(2, 9) W from a `muscles.MuscleOut`-like `mo` (fields l_ce_norm, v_ce_norm, v_ce, f_ce, f_mtu,
+    docs/CONTRACTS.md); `model` is static, one of MODELS; `kw` go to `umberger2003`."""
+    if model == "umberger2003":
+        return umberger2003(table, stim, act, mo.l_ce_norm, mo.v_ce_norm, mo.f_ce, **kw)
+    if model == "wang2012":
+        if kw:
+            raise ValueError(f"wang2012 takes no options, got {sorted(kw)}")
+        return wang2012(table, stim, act, mo.l_ce_norm, mo.v_ce, mo.f_ce, mo.f_mtu)
+    raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+
+
 def basal(body_mass: float | jnp.ndarray, rate: float = BASAL_UMBERGER) -> jnp.ndarray:
     """Basal (resting) metabolic power of the whole body, W = rate (W/kg) x body mass (kg)."""
     return jnp.asarray(rate * body_mass)

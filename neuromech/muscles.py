@@ -190,15 +190,17 @@ def observe(mc: MtuConsts, ms: MuscleState, l_mtu: jnp.ndarray) -> MuscleOut:
 def equilibrium_l_ce(mc: MtuConsts, l_mtu: jnp.ndarray, act: jnp.ndarray, iters: int = 60) -> jnp.ndarray:
     """(2,9) m: the l_ce at which the MTU is in static equilibrium (f_V = 1), by bisection.
 
-    Residual g(l) = F_SE + F_BE - (A f_L + f_PE) F_max decreases from > 0 (short CE, stretched
-    tendon) to <= 0 at l = l_mtu - l_slack (slack tendon), so the root is bracketed there.
+    Residual g(l) = F_SE + F_BE - (A f_L + f_PE) F_max is > 0 for a very short CE (buffer or
+    tendon stretched) and < 0 at l = max(l_mtu - l_slack, l_opt) (tendon slack, CE at or beyond
+    the buffer onset), so the root is bracketed there; an MTU shorter than l_slack + the buffer
+    onset finds its slack-tendon equilibrium F_BE = A f_L.
     """
     def g(l):
         l_n = l / mc.l_opt
         return f_se(mc, l_mtu - l) + f_be(mc, l_n) - act * f_l(mc, l_n) - f_pe(mc, l_n)
 
     lo = jnp.full_like(l_mtu, 1e-3) * mc.l_opt
-    hi = jnp.maximum(l_mtu - mc.l_slack, lo * 2.0)
+    hi = jnp.maximum(l_mtu - mc.l_slack, mc.l_opt)
 
     def body(_, lh):
         lo, hi = lh

@@ -20,8 +20,8 @@ from neuromech.body import MUSCLES, Body
 from neuromech.sensors import Sensors
 
 _DEG = math.pi / 180.0
-HFL, GLU, HAM, RF, VAS, BFSH, GAS, SOL, TA = (MUSCLES.index(m) for m in
-                                              ("HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA"))
+HFL, GLU, HAM, RF, VAS, BFSH, GAS, SOL, TA = (
+    MUSCLES.index(m) for m in ("HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA"))
 S_MIN, S_MAX = 0.01, 1.0  # facts §5: final stimulation clipped to [0.01, 1]
 
 # NT-ctrl fitted factors of the measurement constants (facts §5.1): k = factor * r rho / l_opt and
@@ -29,9 +29,9 @@ S_MIN, S_MAX = 0.01, 1.0  # facts §5: final stimulation clipped to [0.01, 1]
 _K_FACTOR = {"BFSH": 0.8520, "RF": 0.7999, "HAM": 0.8178, "HFL": 1.0045, "GLU": 0.9969}
 
 
-def _f(x) -> jax.Array:
-    """A non-weak float array of the default float dtype (float32, float64 under x64)."""
-    return jnp.asarray(np.asarray(x, dtype=np.float64))
+def _f(x, dtype=None) -> jax.Array:
+    """A non-weak float array of `dtype` (default: float32, or float64 under x64)."""
+    return jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dtype)
 
 
 @struct.dataclass
@@ -65,8 +65,12 @@ class CtrlConsts:
     dt: float = struct.field(pytree_node=False, default=5e-4)
 
     @classmethod
-    def from_body(cls, body: Body, dt: float) -> "CtrlConsts":
-        """Measurement constants of facts §5.1 from the S14 geometry in `body` (NT-ctrl definitions)."""
+    def from_body(cls, body: Body, dt: float, dtype=None) -> "CtrlConsts":
+        """Measurement constants of facts §5.1 from the S14 geometry in `body` (NT-ctrl definitions).
+
+        dtype: float dtype of the array fields (default float32, float64 under x64); pass the
+        environment's dtype so that the controller does not promote float32 sensors.
+        """
         t = body.mtu
         i = {m: MUSCLES.index(m) for m in MUSCLES}
         hip, knee = 0, 1
@@ -75,20 +79,23 @@ class CtrlConsts:
             return _K_FACTOR[m] * t.r_max[i[m], j] * t.rho[i[m], j] / t.l_opt[i[m]]
 
         ref = t.phi_ref_deg
+        rf_mid = ref[i["RF"], hip] - ref[i["RF"], knee] / 2      # deg, alpha at the RF reference
+        ham_mid = ref[i["HAM"], hip] - ref[i["HAM"], knee] / 2   # deg, alpha at the HAM reference
+        c = lambda x: _f(x, dtype)  # noqa: E731
         return cls(
-            k_BFSH=_f(k("BFSH", knee)),                                                  # facts §5.1 0.1988
-            phi_ref_BFSH=_f(1.0557 * ref[i["BFSH"], knee] * _DEG),                       # 168.9 deg
-            k_RF=_f(k("RF", hip)),                                                       # 0.2400
-            alpha_ref_RF=_f(1.2605 * (ref[i["RF"], hip] - ref[i["RF"], knee] / 2) * _DEG),  # 135.5 deg
-            k_HAM=_f(k("HAM", hip)),                                                     # 0.3271
-            alpha_ref_HAM=_f(0.7239 * (ref[i["HAM"], hip] - ref[i["HAM"], knee] / 2) * _DEG),  # 43.4 deg
-            k_HFL=_f(k("HFL", hip)),                                                     # 0.3653
-            phi_ref_HFL=_f(1.0170 * ref[i["HFL"], hip] * _DEG),                          # 162.7 deg
-            k_GLU=_f(k("GLU", hip)),                                                     # 0.3625
-            phi_ref_GLU=_f(0.9876 * ref[i["GLU"], hip] * _DEG),                          # 118.5 deg
-            l_thigh=_f(body.seg.l_thigh),
-            l_shank=_f(body.seg.l_shank),
-            f_max=_f(t.f_max),
+            k_BFSH=c(k("BFSH", knee)),                                  # facts §5.1: 0.1988 /rad
+            phi_ref_BFSH=c(1.0557 * ref[i["BFSH"], knee] * _DEG),       # 1.0557*160 = 168.9 deg
+            k_RF=c(k("RF", hip)),                                       # 0.2400 /rad
+            alpha_ref_RF=c(1.2605 * rf_mid * _DEG),                     # 1.2605*(170-125/2) = 135.5 deg
+            k_HAM=c(k("HAM", hip)),                                     # 0.3271 /rad
+            alpha_ref_HAM=c(0.7239 * ham_mid * _DEG),                   # 0.7239*(150-180/2) = 43.4 deg
+            k_HFL=c(k("HFL", hip)),                                     # 0.3653 /rad
+            phi_ref_HFL=c(1.0170 * ref[i["HFL"], hip] * _DEG),          # 1.0170*160 = 162.7 deg
+            k_GLU=c(k("GLU", hip)),                                     # 0.3625 /rad
+            phi_ref_GLU=c(0.9876 * ref[i["GLU"], hip] * _DEG),          # 0.9876*120 = 118.5 deg
+            l_thigh=c(body.seg.l_thigh),
+            l_shank=c(body.seg.l_shank),
+            f_max=c(t.f_max),
             dt=float(dt),
         )
 

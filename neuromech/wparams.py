@@ -117,10 +117,13 @@ TABLE: tuple[WEntry, ...] = (
     _gain("G_HAM_GLU", "M6", "1/l_opt", 0.5 / _K_HAM, "G_L HAM->GLU = 0.5/k_HAM"),
     _gain("Gv_HAM_GLU", "M6", "s/l_opt", 0.5, "G_V HAM->GLU"),
     # M7 knee flexion, #28
-    _gain("Gv_RF_BFSH", "M7", "s/l_opt", 0.4 * 0.08 / (0.08 * 0.3), "G_V RF->BFSH = 0.4 l_opt,RF/(r_RFh rho_RFh)"),
+    _gain("Gv_RF_BFSH", "M7", "s/l_opt", 0.4 * 0.08 / (0.08 * 0.3),
+          "G_V RF->BFSH = 0.4 l_opt,RF/(r_RFh rho_RFh)"),
     # M8 knee damp/hold, #29-30
-    _gain("Gv_VAS_RF", "M8", "s/l_opt", 0.08 * 0.12 / (0.04 * 0.7), "G_V VAS->RF = 0.08 l_opt,BFSH/(r_BFSH rho_BFSH)"),
-    _gain("Gv_BFSH", "M8", "see docs", 2.5 / _K_RF, "G_V BFSH = 2.5/k_RF (product law, docs/controller.md)"),
+    _gain("Gv_VAS_RF", "M8", "s/l_opt", 0.08 * 0.12 / (0.04 * 0.7),
+          "G_V VAS->RF = 0.08 l_opt,BFSH/(r_BFSH rho_BFSH)"),
+    _gain("Gv_BFSH", "M8", "s^2/(l_opt rad^2)", 2.5 / _K_RF,
+          "G_V BFSH = 2.5/k_RF (product law, docs/controller.md)"),
     # M9 leg stop, #31-34
     _gain("G_HAM_sw", "M9", "1/l_opt", 2 / _K_HAM, "G_L HAM swing = 2/k_HAM"),
     _gain("G_HAM_BFSH", "M9", "1", 6.0, "G S_HAM->BFSH"),

@@ -4,7 +4,8 @@ Everything here is written for ONE rollout member (the search vmaps it). Inputs 
 `Measures`-like object (duck-typed, `envs.measures.Measures` in the real run) with the fields
 
     fallen () bool, x_fall () m, t_ds () s, v_avg (n_seg,) m/s, cost_of_transport () J/(kg m),
-    d_steady () (measures' unit), t_reach (n_seg,) s after the start of each segment, n_steps () int
+    d_steady () 1, t_reach (n_seg,) s (absolute time the target of segment k was first reached,
+    inf if never), n_steps () int (touch-downs)
 
 and a `Scenario`-like object with `v_tgt (n_seg,)` m/s, `seg_start (n_seg,)` s, `win_end (n_seg,)` s.
 `t_ds` and `d_steady` may also come per window, shape (n_seg,): they are summed (value) and
@@ -17,10 +18,12 @@ Branch codes (also logged per generation):
     NONSTEADY 3  Eq. (2c): d_steady above `d_steady_max`, or fewer than `min_steps` steps
     FALL      4  Eq. (2d): fallen, or ANY used measure non-finite (then x_fall = 0)
 
-CHOICE: each branch's variable part is clipped to [0, SPAN] with SPAN = 0.999 c0, so the branches
-never overlap: (3a) < (3b) <= (2a) < (2b) < (2c) < (2d) holds for every input, which the paper only
-assumes ("c0 = 1e3 is large enough"). Every returned cost is finite; the worst is 3 c0 (a fall at
-x_fall = 0, also the penalty for non-finite measures).
+CHOICE: each branch's variable part is clipped to [0, SPAN] with SPAN = 0.499 c0, so the branches
+never overlap: (3a) in [-c0, -c0 + SPAN], (2a)/(3b) in [0, SPAN], (2b) in [c0, c0 + SPAN], (2c) in
+[2c0, 2c0 + SPAN], (2d) in [3c0 - SPAN, 3c0], for every input; the paper only assumes it ("c0 = 1e3
+is large enough"). The clip binds only far outside running (e.g. x_fall > 499 m, |dv| > 4.9 m/s).
+Every returned cost is finite; the worst is 3 c0 (a fall at x_fall = 0, also the penalty for
+non-finite measures).
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ import jax.numpy as jnp
 
 C0 = 1e3  # paper Eq. (2): branch offset
 C1 = 100.0  # paper Eq. (2): weight of the speed error (2a) and the double-stance time (2b)
-SPAN = 0.999 * C0  # CHOICE: clip of each branch's variable part (keeps the branches ordered)
+SPAN = 0.499 * C0  # CHOICE: clip of each branch's variable part (keeps the branches ordered)
 PENALTY = 3 * C0  # a fall at x_fall = 0: the cost of a non-finite rollout
 
 SUCCESS, STEADY, DOUBLE, NONSTEADY, FALL = 0, 1, 2, 3, 4
@@ -41,13 +44,14 @@ BRANCH_NAMES = ("success", "steady", "double_stance", "non_steady", "fall")
 class Thresholds:
     """Branch-selection thresholds (static, hashable).
 
-    d_steady_max: non-steady when `d_steady` exceeds this (unit of `Measures.d_steady`).
+    d_steady_max: non-steady when `d_steady` exceeds this (1; envs/measures.py scales d_steady so
+                  that 1 is a stride-to-stride change of about 2 cm, 0.1 m/s, 3 deg, 5 cm).
     min_steps:    non-steady when the rollout made fewer steps than this.
     t_ds_max:     s; double stance when `t_ds` exceeds this (0: any double support counts).
     v_tol:        m/s; Eq. (3) success when every |v_avg,i - v_tgt,i| < v_tol (paper: 0.05).
     """
 
-    d_steady_max: float = 0.1
+    d_steady_max: float = 0.5
     min_steps: int = 6
     t_ds_max: float = 0.0
     v_tol: float = 0.05
@@ -127,11 +131,11 @@ def branch_change(m, sc, th: Thresholds = Thresholds()):
 def reach_time(m, sc):
     """() s: Delta t of Eq. (3a), the time to reach the target of every segment after the first.
 
-    Reads `t_reach[k]` (s after segment k starts). CHOICE: a target never reached (non-finite or
-    negative t_reach) counts the whole segment (win_end[k] - seg_start[k]). For two segments this
-    is the time to reach the second target, as in the paper.
+    Delta t_k = t_reach[k] - seg_start[k] (t_reach is absolute). CHOICE: a target never reached
+    (non-finite or negative Delta t) counts the whole segment (win_end[k] - seg_start[k]). For two
+    segments this is the time to reach the second target, as in the paper.
     """
-    t = jnp.asarray(m.t_reach, jnp.float32)[1:]
+    t = (jnp.asarray(m.t_reach, jnp.float32) - sc.seg_start)[1:]
     dur = (sc.win_end - sc.seg_start)[1:]
     ok = jnp.isfinite(t) & (t >= 0.0)
     return jnp.sum(jnp.where(ok, t, dur))

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+CHECK_RTOL = 1e-6  # relative slack of `WSpace.check` (a float32 w at a bound vs float64 bounds)
 DC_NAMES = ("C1", "C2", "C3", "C4", "C5")
 DC_UNITS = ("N m/(m/s)", "N m/(m/s)", "N m/(m/s)", "rad/(m/s)", "rad/(m/s)")  # SI, as envs.step takes
 DC_IO_UNITS = ("N m/(m/s)", "N m/(m/s)", "N m/(m/s)", "deg/(m/s)", "deg/(m/s)")  # configs and JSON
@@ -96,18 +97,20 @@ class WSpace:
         return jnp.where(self.log, jnp.sign(self.lo) * jnp.exp(jnp.where(self.log, x, 0.0)), x)
 
     def check(self, w, names: Sequence[str] | None = None) -> np.ndarray:
-        """w as float32 numpy after checking it lies within the bounds (host side, ValueError)."""
+        """w as float32 numpy, clipped to the bounds after checking it lies within them up to
+        CHECK_RTOL (host side, ValueError)."""
         w = np.asarray(w, np.float32).reshape(-1)
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         if w.size != lo.size:
             raise ValueError(f"w has {w.size} entries, the bounds have {lo.size}")
-        bad = np.flatnonzero(~((w >= lo) & (w <= hi)))
+        slack = CHECK_RTOL * np.maximum(np.abs(lo), np.abs(hi))  # float32 vs float64 bounds
+        bad = np.flatnonzero(~((w >= lo - slack) & (w <= hi + slack)))
         if bad.size:
             i = int(bad[0])
             n = names[i] if names is not None else f"w[{i}]"
             raise ValueError(f"{n} = {w[i]} lies outside its bounds [{lo[i]}, {hi[i]}] "
                              f"({bad.size} entries out of bounds)")
-        return w
+        return np.clip(w, lo, hi)
 
 
 # ---------------------------------------------------------------- w search
@@ -245,7 +248,7 @@ class DcMap:
 
     def dc(self, z):
         """(5,) SI: C1-C3 N m/(m/s), C4-C5 rad/(m/s)."""
-        return self.dc0.at[self.sel].add(z * jnp.asarray(DC_SCALE)[self.sel])
+        return self.dc0.at[self.sel].add((z * jnp.asarray(DC_SCALE)[self.sel]).astype(self.dc0.dtype))
 
     def apply(self, z, v_seg):
         return jax.vmap(self.policy.w)(v_seg), self.dc(z)

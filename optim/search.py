@@ -27,6 +27,7 @@ from flax import struct
 from optim import costs
 
 ALGORITHMS = {"CMA_ES": CMA_ES, "Sep_CMA_ES": Sep_CMA_ES}
+FLOAT = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32, or float64 under jax_enable_x64
 N_BRANCH = len(costs.BRANCH_NAMES)
 
 
@@ -122,7 +123,7 @@ def evaluate_population(problem: Problem, evaluate: Callable, z):
         over_pop = jax.vmap(over_sc, in_axes=(0, None))
         Jc, bc = jax.vmap(over_pop)(m, sc)  # (S, P, n_per)
         J = jnp.sum(Jc * problem.weight[None, None, :], axis=-1)
-        J = jnp.where(jnp.isfinite(J), J, costs.PENALTY).astype(jnp.float32)
+        J = jnp.where(jnp.isfinite(J), J, costs.PENALTY).astype(FLOAT)
         branch = jnp.max(bc, axis=-1).astype(jnp.int32)  # a candidate's worst scenario
     return J, branch, m
 
@@ -144,8 +145,8 @@ class Search:
         self.evaluate = evaluate
         self.population = int(population)
         self.es = ALGORITHMS[algorithm](population_size=self.population,
-                                        solution=jnp.zeros(problem.n_z, jnp.float32))
-        self.es_params = self.es.default_params.replace(std_init=jnp.asarray(sigma0, jnp.float32))
+                                        solution=jnp.zeros(problem.n_z, FLOAT))
+        self.es_params = self.es.default_params.replace(std_init=jnp.asarray(sigma0, FLOAT))
         self.k_init, self.k_run = jax.random.split(jax.random.key(seed))
         donate = () if jax.default_backend() == "cpu" else (0,)  # CPU cannot donate
         self._generation = jax.jit(self._generation_fn, donate_argnums=donate)
@@ -157,14 +158,14 @@ class Search:
         S, n_z = self.problem.n_search, self.problem.n_z
         keys = jax.random.split(self.k_init, S)
         with _third_party():
-            es = jax.vmap(self.es.init, in_axes=(0, 0, None))(keys, jnp.zeros((S, n_z), jnp.float32),
+            es = jax.vmap(self.es.init, in_axes=(0, 0, None))(keys, jnp.zeros((S, n_z), FLOAT),
                                                               self.es_params)
         es = jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), es)  # no weak types: one trace
-        z = jax.ShapeDtypeStruct((S, self.population, n_z), jnp.float32)
+        z = jax.ShapeDtypeStruct((S, self.population, n_z), FLOAT)
         shapes = jax.eval_shape(lambda zz: evaluate_population(self.problem, self.evaluate, zz)[2], z)
         best_m = jax.tree.map(lambda s: jnp.zeros((S,) + s.shape[2:], s.dtype), shapes)
-        return SearchState(es=es, best_z=jnp.zeros((S, n_z), jnp.float32),
-                           best_J=jnp.full((S,), jnp.inf, jnp.float32),
+        return SearchState(es=es, best_z=jnp.zeros((S, n_z), FLOAT),
+                           best_J=jnp.full((S,), jnp.inf, FLOAT),
                            best_branch=jnp.full((S,), costs.FALL, jnp.int32), best_m=best_m)
 
     def key(self, g: int):
@@ -187,9 +188,10 @@ class Search:
         take = lambda x: jnp.take_along_axis(x, i.reshape((S, 1) + (1,) * (x.ndim - 2)), axis=1)[:, 0]
         J_g, better = take(J), take(J) < state.best_J
         sel = lambda new, old: jnp.where(better.reshape((S,) + (1,) * (old.ndim - 1)), new, old)
-        state = SearchState(es=es, best_z=sel(take(z), state.best_z), best_J=sel(J_g, state.best_J),
-                            best_branch=sel(take(branch), state.best_branch),
-                            best_m=jax.tree.map(lambda a, b: sel(take(a), b), m, state.best_m))
+        new = SearchState(es=es, best_z=sel(take(z), state.best_z), best_J=sel(J_g, state.best_J),
+                          best_branch=sel(take(branch), state.best_branch),
+                          best_m=jax.tree.map(lambda a, b: sel(take(a), b), m, state.best_m))
+        state = jax.tree.map(lambda a, b: a.astype(b.dtype), new, state)  # dtypes fixed: one trace
         counts = jnp.sum(branch[..., None] == jnp.arange(N_BRANCH)[None, None, :], axis=1).astype(jnp.int32)
         log = GenLog(best=J_g, mean=jnp.mean(J, axis=1), sigma=es.std, best_so_far=state.best_J,
                      branches=counts)
@@ -218,5 +220,5 @@ class Search:
 def evaluate_point(problem: Problem, evaluate: Callable, z):
     """Score one point per search, z (S, n_z): J (S,), branch (S,), measures (S, n_per). Jitted."""
     f = jax.jit(lambda zz: evaluate_population(problem, evaluate, zz[:, None]))
-    J, b, m = f(jnp.asarray(z, jnp.float32))
+    J, b, m = f(jnp.asarray(z, FLOAT))
     return J[:, 0], b[:, 0], jax.tree.map(lambda x: x[:, 0], m)

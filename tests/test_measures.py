@@ -231,6 +231,7 @@ def test_t_reach_on_a_speed_ramp_is_the_first_step_averaging_within_tolerance():
                  np.where(t < 8.0, 12.0 + 2.4 * (t - 5.0) + 0.25 * (t - 5.0) ** 2, 12.0 + 7.2 + 2.25 + 3.9 * (t - 8.0)))
     m = run(traj(n, x, v, contacts(n)), sc)
     np.testing.assert_allclose(np.asarray(m.t_reach), [0.0, 8.4], atol=TOL_T)
+    np.testing.assert_allclose(np.asarray(m.dt_reach), [0.0, 3.4], atol=TOL_T)  # after the segment start
     np.testing.assert_allclose(np.asarray(m.v_avg), [2.4, 3.9], atol=TOL_V)
 
 

@@ -204,3 +204,19 @@ def test_one_leg_inputs_work_under_strict_rank_promotion():
     p1 = np.asarray(met.umberger2003(TAB, j(np.full(9, 0.3)), j(np.full(9, 0.2)), j(np.full(9, 0.9)),
                                      j(np.full(9, -1.0)), j(np.full(9, 100.0))))
     np.testing.assert_allclose(p1, p2[0], rtol=RTOL)
+
+
+def test_power_dispatches_on_a_muscle_out_like_struct_and_rejects_unknown_models():
+    from types import SimpleNamespace
+    rng = np.random.default_rng(2)
+    l, fce, fmtu = rng.uniform(0.8, 1.2, (2, 9)), rng.uniform(0, 1000, (2, 9)), rng.uniform(0, 1000, (2, 9))
+    vn = rng.uniform(-3, 3, (2, 9))
+    mo = SimpleNamespace(l_ce_norm=j(l), v_ce_norm=j(vn), v_ce=j(vn * np.asarray(TAB.l_opt)), f_ce=j(fce), f_mtu=j(fmtu))
+    u, a = j(full(0.4)), j(full(0.3))
+    np.testing.assert_allclose(np.asarray(met.power(TAB, u, a, mo)), umberger_np(full(0.4), full(0.3), l, vn, fce),
+                               rtol=RTOL, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(met.power(TAB, u, a, mo, "wang2012")),
+                               wang_np(full(0.4), full(0.3), l, vn * np.asarray(TAB.l_opt), fce, fmtu),
+                               rtol=RTOL, atol=1e-3)
+    with pytest.raises(ValueError, match="model must be one of"):
+        met.power(TAB, u, a, mo, "bhargava2004")

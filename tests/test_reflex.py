@@ -111,6 +111,9 @@ def test_measurement_constants_match_facts_table():
                    ("phi_ref_HFL", 162.7), ("phi_ref_GLU", 118.5)):
         assert K[n] / DEG == pytest.approx(deg, abs=0.05), n
     np.testing.assert_allclose(np.asarray(CC.f_max), F_MAX, rtol=1e-6)
+    cc32 = reflex.CtrlConsts.from_body(body.DEFAULT, dt=5e-4, dtype=jnp.float32)
+    assert cc32.k_RF.dtype == jnp.float32 and cc32.f_max.dtype == jnp.float32
+    assert cc32.dt == 5e-4
 
 
 def test_prestimulation_is_stance_set_in_stance_and_swing_set_in_swing():
@@ -184,6 +187,13 @@ def test_M4_adds_contralateral_swing_module_outputs_while_contra_swings():
     # contralateral leg in stance (double support): M4 off
     stim, _, _ = run(w, sensors(contact=(1, 1), l=l))
     expect(stim, R, {})
+    # flight: the left leg still swings, but the right leg is not in stance: M4 off. The right
+    # leg's own M6 is silenced by lengths below its targets.
+    l_fl = {**l, (R, "RF"): l_rf_tgt(A70) - 0.1, (R, "HAM"): l_ham_tgt(A70, d_alpha) - 0.1}
+    stim, _, info = run(w, sensors(contact=(0, 0), l=l_fl))
+    assert bool(info.flight)
+    expect(stim, R, {})
+    expect(stim, L, {"HFL": hfl_c, "GLU": glu_c})
 
 
 def test_M5_ankle_flexion_stance_and_swing_forms():

@@ -126,7 +126,7 @@ def test_generation_is_traced_once_for_the_whole_search():
 def test_non_finite_cost_becomes_penalty_and_never_the_best():
     problem = w_problem()
     z = jnp.zeros((1, 8, N), jnp.float32).at[0, 1:].set(0.01)
-    J, branch, _ = evaluate_population(problem, sphere_evaluate(W_STAR, nan_row=True), z)
+    J, branch, _ = jax.jit(lambda zz: evaluate_population(problem, sphere_evaluate(W_STAR, nan_row=True), zz))(z)
     assert float(J[0, 0]) == costs.PENALTY
     assert int(branch[0, 0]) == costs.FALL
     assert np.all(np.isfinite(np.asarray(J)))
@@ -137,7 +137,7 @@ def test_non_finite_cost_becomes_penalty_and_never_the_best():
 def test_cost_weights_average_scenarios_of_a_search():
     problem = w_problem(n_search=2, n_per=2)
     z = jnp.zeros((2, 4, N), jnp.float32)
-    J, _, m = evaluate_population(problem, sphere_evaluate(W_STAR), z)
+    J, _, m = jax.jit(lambda zz: evaluate_population(problem, sphere_evaluate(W_STAR), zz))(z)
     u = space().to_unit(jnp.asarray(W0)) - space().to_unit(W_STAR)
     assert m.cost_of_transport.shape == (2, 4, 2)
     np.testing.assert_allclose(np.asarray(J), float(jnp.sum(u ** 2)), rtol=1e-6)
@@ -179,11 +179,10 @@ def test_resumed_search_ends_bit_identical_to_uninterrupted(tmp_path):
     s2 = Search(problem, ev, population=8, sigma0=0.1, seed=7)
     half = s2.run(s2.init(), 0, 5)
     checkpoint.save(tmp_path / "ck", 5, half, s2.k_run, {"history": [[1.5, 2.5]]})
-    del half, s2
-    s3 = Search(problem, ev, population=8, sigma0=0.1, seed=7)  # a fresh search object
-    step, restored, meta = checkpoint.restore(tmp_path / "ck", s3.init(), s3.k_run)
+    del half  # from here on, only what came back from disk carries the search
+    step, restored, meta = checkpoint.restore(tmp_path / "ck", s2.init(), s2.k_run)
     assert step == 5 and meta["history"] == [[1.5, 2.5]]
-    resumed = s3.run(restored, 5, 10)
+    resumed = s2.run(restored, 5, 10)
 
     for name, a, b in [("mean", straight.es.mean, resumed.es.mean), ("C", straight.es.C, resumed.es.C),
                        ("sigma", straight.es.std, resumed.es.std), ("best_z", straight.best_z, resumed.best_z),
@@ -209,3 +208,31 @@ def test_atomic_write_replaces_whole_file_and_leaves_no_temporaries(tmp_path):
     with pytest.raises(RuntimeError):
         checkpoint.atomic_via(p, lambda tmp: (tmp.write_text("half"), (_ for _ in ()).throw(RuntimeError())))
     assert p.read_text().startswith('{\n  "a": 2') and sorted(q.name for q in p.parent.iterdir()) == ["x.json"]
+
+
+def test_k_search_finds_a_speed_trend_through_the_policy_and_eq3():
+    """Stand-in env: the speed reached in segment k misses v_tgt,k by how far entry 0 of w_k is from
+    a linear trend u*(v) = 0.4 + 0.2 (v - 3); the target is reached after 10 s per unit of that miss.
+    Only a K whose entry 0 follows the trend at both speeds succeeds (Eq. (3a)) with Delta t -> 0."""
+    ws = space()
+    pol = maps.k_from_w(ws, [3.0], [W0], v_ref=3.0)
+    u_star = lambda v: 0.4 + 0.2 * (v - 3.0)
+    sc = FakeScenario(v_tgt=jnp.asarray([[2.4, 3.9], [3.9, 2.4]]), seg_start=jnp.asarray([[0.0, 12.0]] * 2),
+                      win_end=jnp.asarray([[12.0, 30.0]] * 2))
+
+    def evaluate(w, dc):  # w (P, 2, n_seg, N)
+        P = w.shape[0]
+        u0 = jax.vmap(jax.vmap(jax.vmap(ws.to_unit)))(w)[..., 0]  # (P, 2, n_seg)
+        miss = u0 - u_star(sc.v_tgt)[None]
+        return FakeMeasures(fallen=jnp.zeros((P, 2), bool), x_fall=jnp.full((P, 2), 80.0),
+                            t_ds=jnp.zeros((P, 2)), v_avg=sc.v_tgt[None] + 0.5 * miss,
+                            cost_of_transport=jnp.full((P, 2), 4.0), d_steady=jnp.full((P, 2), 0.1),
+                            t_reach=sc.seg_start[None] + 10.0 * jnp.abs(miss), n_steps=jnp.full((P, 2), 40, jnp.int32))
+
+    problem = Problem(pmap=maps.stack([maps.KMap.around(pol)]), sc=sc, weight=jnp.ones((2,)), kind="change")
+    s = Search(problem, evaluate, population=16, sigma0=0.1, seed=3)
+    state = s.run(s.init(), 0, 150)
+    assert int(state.best_branch[0]) == costs.SUCCESS
+    assert float(state.best_J[0]) < -2 * costs.C0 + 0.5  # J_acc + J_dec, both successful, Delta t < 0.25 s
+    K = np.asarray(maps.unstack(problem.pmap, 0).policy(state.best_z[0]).K)
+    np.testing.assert_allclose(K[0], [0.4, 0.2], atol=0.02)

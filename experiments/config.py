@@ -1,0 +1,339 @@
+"""Search configs: frozen pydantic models read from TOML, validated before anything is traced.
+
+A config is looked up by name (`experiments/configs/<name>.toml`) or by path. Every validation
+problem (TOML syntax, unknown key, wrong type, out-of-range value, inconsistent keys) raises
+`ConfigError` naming the file, the key path and what is allowed. The key reference is docs/search.md.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal, Sequence
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+Speed = Annotated[float, Field(gt=0.0, lt=10.0)]  # m/s
+Strategy = Literal["C1", "C2", "C3", "C4", "C5"]
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used: `source` (file or "command line") and one (key, message) per problem."""
+
+    def __init__(self, source: str | Path, problems: Sequence[tuple[str, str]]):
+        self.source, self.problems = str(source), list(problems)
+        lines = [f"  {k or '<top level>'}: {m}" for k, m in self.problems]
+        super().__init__(f"invalid config {self.source}:\n" + "\n".join(lines))
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=False)
+
+
+class Sweep(_Model):
+    """Target speeds start, start + step, ..., stop (m/s, inclusive)."""
+
+    start: Speed
+    stop: Speed
+    step: float = Field(gt=0.0, le=5.0)
+
+    @pydantic.model_validator(mode="after")
+    def _order(self):
+        if self.stop < self.start:
+            raise ValueError(f"stop ({self.stop} m/s) must be >= start ({self.start} m/s)")
+        return self
+
+    @property
+    def values(self) -> tuple[float, ...]:
+        n = int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+        return tuple(round(self.start + k * self.step, 9) for k in range(n))
+
+
+class Schedule(_Model):
+    """One speed-change rollout: target v_tgt[k] (m/s) from t_switch[k-1] (s) on; t_switch[-1] = 0."""
+
+    label: str = Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$")
+    v_tgt: tuple[Speed, ...] = Field(min_length=2, max_length=64)
+    t_switch: tuple[Annotated[float, Field(gt=0.0)], ...]
+
+    @pydantic.model_validator(mode="after")
+    def _switches(self):
+        if len(self.t_switch) != len(self.v_tgt) - 1:
+            raise ValueError(f"t_switch needs len(v_tgt) - 1 = {len(self.v_tgt) - 1} entries (s), "
+                             f"got {len(self.t_switch)}")
+        if any(b <= a for a, b in zip(self.t_switch, self.t_switch[1:])):
+            raise ValueError(f"t_switch must increase, got {list(self.t_switch)}")
+        return self
+
+
+class Terrain(_Model):
+    """flat ground, or a 10 m rough section (+-2 cm) from each seed, starting at rough_start (m)."""
+
+    kind: Literal["flat", "rough"] = "flat"
+    seeds: tuple[Annotated[int, Field(ge=0, lt=2**31)], ...] = Field((0,), min_length=1, max_length=64)
+    rough_start: float = Field(10.0, ge=0.0, le=90.0)
+
+
+class Init(_Model):
+    """Where the search starts (paths; relative ones are taken from the current directory).
+
+    w: a named w JSON (`neuromech.wparams.save`); K: a K JSON (`best_K.json`); w_sweep: the result
+    folder of a w sweep (its `sweep.json`), for a K least-squares warm start or per-speed w starts;
+    dc: a dc JSON (`best_dc.json`) to start a dc search from (instead of [dc] init).
+    Nothing given: `neuromech.wparams.defaults()` (slope 0 for K).
+    """
+
+    w: str | None = None
+    K: str | None = None
+    w_sweep: str | None = None
+    dc: str | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _one(self):
+        given = [k for k in ("w", "K", "w_sweep") if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give at most one of w, K, w_sweep, got {given}")
+        return self
+
+    def resolved(self, base: Path) -> "Init":
+        f = lambda p: None if p is None else str((base / p).resolve())
+        return Init(w=f(self.w), K=f(self.K), w_sweep=f(self.w_sweep), dc=f(self.dc))
+
+
+class DcConfig(_Model):
+    """Speed-change strategies: `search` the searched entries; `init` (5,) the start, config units
+    C1-C3 N m/(m/s) (hip, knee, ankle torque), C4-C5 deg/(m/s) (alpha_tgt, theta_tgt)."""
+
+    search: tuple[Strategy, ...] = Field(min_length=1, max_length=5)
+    init: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @pydantic.field_validator("search")
+    @classmethod
+    def _distinct(cls, v):
+        if len(set(v)) != len(v):
+            raise ValueError(f"strategies must be distinct, got {list(v)}")
+        return v
+
+    @pydantic.field_validator("init")
+    @classmethod
+    def _finite(cls, v):
+        if not all(math.isfinite(x) and abs(x) <= 1e3 for x in v):
+            raise ValueError(f"init entries must be finite and within +-1000, got {list(v)}")
+        return v
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioSpec:
+    """One rollout's scenario (host side; `experiments.runner` builds it with envs.scenario.make)."""
+
+    label: str
+    v_tgt: tuple[float, ...]  # m/s per segment
+    seg_start: tuple[float, ...]  # s
+    t_end: float  # s
+    settle: float  # s
+    rough_seed: int | None
+    rough_start: float  # m
+
+
+class Config(_Model):
+    """One search of the paper (see docs/search.md for every key, unit and range)."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = Field("", max_length=200)
+    search: Literal["w", "K", "dc"]
+    algorithm: Literal["CMA_ES", "Sep_CMA_ES"] = "CMA_ES"
+    population: int = Field(64, ge=4, le=1 << 20)
+    generations: int = Field(400, ge=0, le=100_000)
+    sigma0: float = Field(0.05, gt=0.0, le=10.0)  # z units (w, K: fraction of range; dc: DC_SCALE)
+    seed: int = Field(0, ge=0, lt=2**31)
+    dt: float = Field(5e-4, gt=0.0, le=1e-3)  # s
+    t_sim: float = Field(10.0, gt=0.0, le=600.0)  # s
+    settle: float = Field(4.0, ge=0.0, le=600.0)  # s, v_avg window starts this long after a segment starts
+    v_tgt: tuple[Speed, ...] | None = Field(None, min_length=1, max_length=1024)  # w searches
+    sweep: Sweep | None = None  # w searches
+    v_ref: Speed = 3.0  # m/s, reference speed of the K policy
+    schedule: tuple[Schedule, ...] = Field((), max_length=64)  # K and dc searches
+    terrain: Terrain = Terrain()
+    init: Init = Init()
+    dc: DcConfig | None = None
+    checkpoint_every: int = Field(10, ge=1, le=100_000)  # generations
+    keep_checkpoints: int = Field(3, ge=1, le=1000)
+    d_steady_max: float = Field(0.5, gt=0.0, le=100.0)  # 1, the unit of Measures.d_steady
+    min_steps: int = Field(6, ge=0, le=10_000)
+    t_ds_max: float = Field(0.0, ge=0.0, le=10.0)  # s
+    v_tol: float = Field(0.05, gt=0.0, le=1.0)  # m/s, Eq. (3) success
+
+    @pydantic.model_validator(mode="after")
+    def _consistent(self):
+        n = self.t_sim / self.dt
+        if abs(n - round(n)) > 1e-6 * max(1.0, n):
+            raise ValueError(f"t_sim ({self.t_sim} s) must be a whole number of dt ({self.dt} s) steps")
+        if self.search == "w":
+            if (self.v_tgt is None) == (self.sweep is None):
+                raise ValueError("a w search needs exactly one of v_tgt (list, m/s) or sweep (start, stop, step)")
+            if self.schedule:
+                raise ValueError("schedule is for K and dc searches; a w search runs at constant v_tgt")
+            if self.init.K is not None:
+                raise ValueError("init.K is for K and dc searches; a w search starts from init.w or init.w_sweep")
+        else:
+            if self.v_tgt is not None or self.sweep is not None:
+                raise ValueError(f"a {self.search} search takes its speeds from schedule, not v_tgt/sweep")
+            if not self.schedule:
+                raise ValueError(f"a {self.search} search needs at least one [[schedule]] entry")
+            n_seg = {len(s.v_tgt) for s in self.schedule}
+            if len(n_seg) != 1:
+                raise ValueError(f"every schedule needs the same number of segments, got {sorted(n_seg)}")
+            late = [s.label for s in self.schedule if s.t_switch[-1] >= self.t_sim]
+            if late:
+                raise ValueError(f"schedules {late} switch at or after t_sim = {self.t_sim} s")
+            labels = [s.label for s in self.schedule]
+            if len(set(labels)) != len(labels):
+                raise ValueError(f"schedule labels must be distinct, got {labels}")
+        if (self.search == "dc") != (self.dc is not None):
+            raise ValueError("[dc] (search, init) is required for a dc search and only allowed there")
+        if self.search == "dc" and self.init.K is None:
+            raise ValueError("a dc search needs init.K (the fixed speed policy of the K search)")
+        if self.init.dc is not None and (self.search != "dc" or any(self.dc.init)):
+            raise ValueError("init.dc is for dc searches, and replaces [dc] init (leave that at zeros)")
+        return self
+
+    # ------------------------------------------------------------ derived values
+    @property
+    def n_steps(self) -> int:
+        return round(self.t_sim / self.dt)
+
+    @property
+    def speeds(self) -> tuple[float, ...]:
+        """w searches: the target speed of each independent search (m/s)."""
+        if self.search != "w":
+            return ()
+        return self.v_tgt if self.v_tgt is not None else self.sweep.values
+
+    @property
+    def n_search(self) -> int:
+        return len(self.speeds) if self.search == "w" else 1
+
+    @property
+    def cost_kind(self) -> str:
+        return "w" if self.search == "w" else "change"
+
+    def _seeds(self) -> tuple[int | None, ...]:
+        return self.terrain.seeds if self.terrain.kind == "rough" else (None,)
+
+    def scenario_specs(self) -> tuple[tuple[ScenarioSpec, ...], ...]:
+        """(n_search, n_per) scenarios; each search scores its candidates on its n_per scenarios."""
+        seeds, t = self._seeds(), self.terrain
+        tag = lambda s: "" if s is None else f"_seed{s}"
+        if self.search == "w":
+            return tuple(tuple(ScenarioSpec(f"v{v:.2f}{tag(s)}", (v,), (0.0,), self.t_sim, self.settle, s,
+                                            t.rough_start) for s in seeds) for v in self.speeds)
+        return (tuple(ScenarioSpec(f"{sch.label}{tag(s)}", tuple(sch.v_tgt), (0.0,) + tuple(sch.t_switch),
+                                   self.t_sim, self.settle, s, t.rough_start)
+                      for sch in self.schedule for s in seeds),)
+
+    def cost_weights(self) -> tuple[float, ...]:
+        """(n_per,): mean over terrain seeds, sum over schedules (J_acc + J_dec for the K search)."""
+        n_seeds = len(self._seeds())
+        n_sched = 1 if self.search == "w" else len(self.schedule)
+        return (1.0 / n_seeds,) * (n_seeds * n_sched)
+
+    def resolved(self, base: Path) -> "Config":
+        """A copy with absolute init paths (relative ones taken from `base`)."""
+        return self.model_copy(update={"init": self.init.resolved(Path(base))})
+
+
+# ---------------------------------------------------------------- loading
+def _annotation_model(model: type[BaseModel], loc: Sequence[Any]) -> type[BaseModel] | None:
+    """The model class at key path `loc` (for listing allowed keys), or None."""
+    import typing
+    cur: Any = model
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if not (isinstance(cur, type) and issubclass(cur, BaseModel)) or part not in cur.model_fields:
+            return None
+        ann = cur.model_fields[part].annotation
+        found = None
+        for a in (ann, *typing.get_args(ann), *(x for y in typing.get_args(ann) for x in typing.get_args(y))):
+            if isinstance(a, type) and issubclass(a, BaseModel):
+                found = a
+                break
+        cur = found
+    return cur if isinstance(cur, type) and issubclass(cur, BaseModel) else None
+
+
+def _problems(e: pydantic.ValidationError, model: type[BaseModel] = None) -> list[tuple[str, str]]:
+    model = model or Config
+    out = []
+    for x in e.errors(include_url=False):
+        loc = [p for p in x["loc"] if not (isinstance(p, str) and ("[" in p or p.startswith("function-")))]
+        key = ".".join(str(p) for p in loc)
+        msg = x["msg"].removeprefix("Value error, ")
+        if x["type"] == "extra_forbidden":
+            parent = _annotation_model(model, loc[:-1])
+            allowed = sorted(parent.model_fields) if parent is not None else []
+            msg = f"unknown key; allowed keys here: {', '.join(allowed)}"
+        elif x["type"] not in ("value_error", "missing") and "input" in x:
+            msg = f"{msg} (got {x['input']!r})"
+        out.append((key, msg))
+    return out
+
+
+def validate(data: dict, source: str | Path) -> Config:
+    """Config from a dict; ConfigError naming `source` and every bad key."""
+    try:
+        return Config.model_validate(data)
+    except pydantic.ValidationError as e:
+        raise ConfigError(source, _problems(e)) from None
+
+
+def available() -> list[str]:
+    """Names of the configs in experiments/configs/."""
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
+
+def find(name_or_path: str | Path) -> Path:
+    """The TOML file of a config name (`smoke`) or path; ConfigError listing the names if unknown."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or len(p.parts) > 1:
+        if not p.is_file():
+            raise ConfigError(p, [("", "no such config file")])
+        return p
+    q = CONFIG_DIR / f"{p}.toml"
+    if not q.is_file():
+        raise ConfigError(name_or_path, [("", f"no config of that name; available: {', '.join(available())}")])
+    return q
+
+
+def load(name_or_path: str | Path) -> Config:
+    """Read and validate a config by name or path."""
+    path = find(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(path, [("", f"TOML syntax error: {e}")]) from None
+    return validate(data, path)
+
+
+def override(cfg: Config, **updates) -> Config:
+    """A re-validated copy with `updates` (None values are ignored); ConfigError names "command line"."""
+    upd = {k: v for k, v in updates.items() if v is not None}
+    if not upd:
+        return cfg
+    return validate({**cfg.model_dump(), **upd}, "command line")
+
+
+def describe() -> list[tuple[str, str]]:
+    """(name, description) of every packaged config (invalid ones say why)."""
+    out = []
+    for n in available():
+        try:
+            c = load(n)
+            out.append((n, f"[{c.search}] {c.description}"))
+        except ConfigError as e:
+            out.append((n, f"INVALID: {e.problems[0][0]}: {e.problems[0][1]}"))
+    return out

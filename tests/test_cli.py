@@ -1,0 +1,196 @@
+"""The `neuromech` CLI end to end on the smoke config with the real environment (subprocesses), and
+the runner's result files (in process, no environment needed).
+
+The smoke test is the slow test of the optimiser suite (a few minutes on a 2-core CPU: every
+subprocess compiles the batched rollout; a shared persistent compilation cache makes later ones cheaper).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+REPLAY_J_TOL = 1.0  # J units (= 1 m of x_fall in the fall branch): pop 1 vs pop 8 batches may round differently
+
+
+def neuromech(*args, timeout=900) -> subprocess.CompletedProcess:
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    return subprocess.run([sys.executable, "-m", "experiments.cli", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def history(out: Path) -> list[dict]:
+    with open(out / "history.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_list_names_every_config_with_its_search_kind():
+    r = neuromech("list")
+    assert r.returncode == 0, r.stderr
+    lines = dict(line.split(None, 1) for line in r.stdout.strip().splitlines())
+    assert lines["smoke"].startswith("[w] ") and lines["K_search"].startswith("[K] ")
+    assert lines["dc_C5_acc"].startswith("[dc] ") and len(lines) >= 15
+
+
+def test_invalid_config_exits_2_and_names_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nsearch = "w"\nv_tgt = [3.0]\npopulation = 2\n')
+    r = neuromech("run", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert str(bad) in r.stderr and "population: Input should be greater than or equal to 4" in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
+    out = tmp_path / "smoke"
+    r = neuromech("run", "smoke", "--out", str(out), "--generations", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    progress = [line for line in r.stderr.splitlines() if line.startswith("[smoke] gen ")]
+    assert len(progress) == 2 and re.search(r"gen 2/2 +best \S+ +mean \S+ +sigma \S+ .*elapsed .*ETA", progress[1])
+
+    # the files
+    names = {p.name for p in out.iterdir()}
+    assert {"best_w.json", "sweep.json", "best_measures.json", "history.csv", "config.resolved.json",
+            "checkpoints"} <= names
+    assert not [n for n in names if n.startswith(".")]  # no temporaries left
+    resolved = json.loads((out / "config.resolved.json").read_text())
+    assert resolved["name"] == "smoke" and resolved["generations"] == 2 and resolved["population"] == 8
+    rows = history(out)
+    assert [int(x["generation"]) for x in rows] == [0, 1]
+    best = [float(x["best_so_far"]) for x in rows]
+    assert best[1] <= best[0] and all(np.isfinite(best)) and all(0.0 < float(x["sigma"]) for x in rows)
+    assert all(sum(int(x[k]) for k in ("n_success", "n_steady", "n_double_stance", "n_non_steady", "n_fall")) == 8
+               for x in rows)
+    from neuromech import wparams
+    w = wparams.load(out / "best_w.json")  # named, in range
+    assert w.shape == (64,) and np.all(np.isfinite(w))
+    doc = json.loads((out / "best_w.json").read_text())
+    assert doc["meta"]["best_J"] == pytest.approx(best[1], rel=1e-6)
+    bm = json.loads((out / "best_measures.json").read_text())
+    m = bm["searches"][0]["scenarios"]["v3.00"]
+    assert {"fallen", "x_fall", "v_avg", "d_steady", "cost_of_transport", "n_steps"} <= set(m)
+    assert bm["searches"][0]["best_J"] == pytest.approx(best[1], rel=1e-6)
+    assert sorted(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())[-1] == 2
+
+    # a second run into the same folder must not clobber it
+    r = neuromech("run", "smoke", "--out", str(out))
+    assert r.returncode == 2 and "--resume" in r.stderr
+
+    # resume to 3 generations: the first two rows are kept as they were
+    r = neuromech("run", "smoke", "--out", str(out), "--resume", "--generations", "3")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "resuming smoke from generation 2" in r.stderr and "gen 3/3" in r.stderr
+    rows3 = history(out)
+    assert [int(x["generation"]) for x in rows3] == [0, 1, 2]
+    assert [x["best_J"] for x in rows3[:2]] == [x["best_J"] for x in rows]
+    assert float(rows3[2]["best_so_far"]) <= best[1]
+
+    # replay re-evaluates the stored best and reproduces its J
+    r = neuromech("replay", str(out))
+    assert r.returncode == 0, r.stderr[-3000:]
+    mo = re.search(r"search 0 \(v_tgt 3.00 m/s\): J = (\S+) \[(\w+)\], stored best J = (\S+)", r.stdout)
+    assert mo, r.stdout
+    assert abs(float(mo.group(1)) - float(mo.group(3))) < REPLAY_J_TOL
+    assert float(mo.group(3)) == pytest.approx(float(rows3[2]["best_so_far"]), rel=1e-5)
+    assert "v3.00: fallen = " in r.stdout
+
+
+# ---------------------------------------------------------------- the runner's result files (no env needed)
+def _k_config(tmp_path, init: str, search: str = "K"):
+    from experiments import config
+    dc = '[dc]\nsearch = ["C5"]\ninit = [0, 0, 0, 0, 20]\n' if search == "dc" else ""
+    p = tmp_path / f"{search}.toml"
+    p.write_text(f'name = "t{search}"\nsearch = "{search}"\nt_sim = 20.0\nv_ref = 3.0\n'
+                 '[[schedule]]\nlabel = "acc"\nv_tgt = [2.4, 3.9]\nt_switch = [10.0]\n'
+                 f'[init]\n{init}\n{dc}')
+    return config.load(p)
+
+
+def _fake_sweep(folder: Path, speeds, branches):
+    """A w-sweep result folder whose steady w follow a linear trend in the unit coordinates."""
+    import jax.numpy as jnp
+
+    from experiments import runner
+    from neuromech import wparams
+    space, _ = runner.w_table()
+    u = lambda v: np.clip(0.5 + 0.2 * (v - 3.0), 0.0, 1.0) * np.ones(64)
+    files = []
+    for v, b in zip(speeds, branches):
+        files.append(f"best_w_v{v:.2f}.json")
+        uv = u(v) if b == "steady" else np.full(64, 0.05)  # a failed speed: far off the trend
+        wparams.save(folder / files[-1], np.asarray(space.from_unit(jnp.asarray(uv, jnp.float32)), np.float64))
+    (folder / "sweep.json").write_text(json.dumps({"v_tgt": list(speeds), "files": files,
+                                                   "best_J": [5.0] * len(speeds), "branch": branches}))
+    return u
+
+
+def test_k_warm_start_fits_the_steady_speeds_of_a_sweep(tmp_path):
+    from experiments import runner
+    from optim import maps
+    _fake_sweep(tmp_path, [2.4, 3.0, 3.6, 4.2], ["steady", "steady", "steady", "fall"])  # 4.2 (off-trend) is not fitted
+    pm = runner.build_maps(_k_config(tmp_path, f'w_sweep = "{tmp_path}"'))
+    K = np.asarray(maps.unstack(pm, 0).base.K)
+    np.testing.assert_allclose(K, np.stack([np.full(64, 0.5), np.full(64, 0.2)], -1), atol=1e-5)
+
+
+def test_best_k_and_dc_files_give_back_the_same_parameters_on_replay(tmp_path):
+    import jax
+    import jax.numpy as jnp
+
+    from experiments import runner
+    from optim import maps
+    _fake_sweep(tmp_path, [2.4, 3.6], ["steady", "steady"])
+    cfg = _k_config(tmp_path, f'w_sweep = "{tmp_path}"')
+    pm = runner.build_maps(cfg)
+    problem = runner.build_problem(cfg, _scenarios(cfg), pm)
+    z = jnp.asarray(np.random.default_rng(0).normal(0, 0.05, (1, 128)), jnp.float32)
+    m = _fake_best_measures()
+    runner.export(tmp_path / "K", cfg, problem, z, np.array([-990.0]), np.array([0]), m, 7)
+    back = maps.unstack(runner.result_maps(cfg, tmp_path / "K"), 0)
+    want = maps.unstack(pm, 0).policy(z[0])
+    v = jnp.asarray([2.4, 3.0, 3.9])
+    np.testing.assert_allclose(np.asarray(jax.vmap(back.policy(jnp.zeros(128)).w)(v)),
+                               np.asarray(jax.vmap(want.w)(v)), rtol=1e-6)
+    bm = json.loads((tmp_path / "K" / "best_measures.json").read_text())
+    assert bm["generation"] == 7 and bm["searches"][0]["branch"] == "success"
+    assert bm["searches"][0]["scenarios"]["acc"]["v_avg"] == [2.5, 3.75]
+
+    cfg_dc = _k_config(tmp_path, f'K = "{tmp_path / "K" / "best_K.json"}"', search="dc")
+    pm_dc = runner.build_maps(cfg_dc)
+    runner.export(tmp_path / "dc", cfg_dc, runner.build_problem(cfg_dc, _scenarios(cfg_dc), pm_dc),
+                  jnp.asarray([[0.8]]), np.array([3.0]), np.array([1]), m, 3)
+    d = json.loads((tmp_path / "dc" / "best_dc.json").read_text())
+    assert d["dc"]["C5"] == pytest.approx(20.0 + 8.0, rel=1e-5) and d["dc"]["C1"] == 0.0  # deg/(m/s)
+    dm = maps.unstack(runner.result_maps(cfg_dc, tmp_path / "dc"), 0)
+    np.testing.assert_allclose(np.asarray(dm.dc(jnp.zeros(1))), [0, 0, 0, 0, np.deg2rad(28.0)], rtol=1e-5)
+
+
+def _scenarios(cfg):
+    """Scenario-like arrays for `cfg` without the env (v_tgt, seg_start, win_end per column)."""
+    import jax.numpy as jnp
+    from flax import struct
+
+    @struct.dataclass
+    class Sc:
+        v_tgt: object
+        seg_start: object
+        win_end: object
+
+    specs = [s for per in cfg.scenario_specs() for s in per]
+    return Sc(v_tgt=jnp.asarray([s.v_tgt for s in specs]), seg_start=jnp.asarray([s.seg_start for s in specs]),
+              win_end=jnp.asarray([s.seg_start[1:] + (s.t_end,) for s in specs]))
+
+
+def _fake_best_measures():
+    from types import SimpleNamespace
+    return SimpleNamespace(fallen=np.array([[False]]), x_fall=np.array([[60.0]]), v_avg=np.array([[[2.5, 3.75]]]),
+                           t_reach=np.array([[[0.0, np.inf]]]), n_steps=np.array([[40]]))

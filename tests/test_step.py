@@ -1,0 +1,105 @@
+"""The closed-loop step: jit(vmap(step)) equals the eager step of each member, a scan of N steps
+equals N single steps, and a non-finite state is flagged and frozen, never propagated as NaN."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import rollout, scenario, step as st
+from neuromech import wparams
+
+RTOL_F32 = 2e-4  # float32: XLA fuses and reorders differently under jit/vmap than eagerly
+ATOL_F32 = 1e-4
+
+
+def _leaves_close(a, b, rtol, atol, label):
+    la, lb = jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves(b)
+    for (path, x), y in zip(la, lb):
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype == bool or np.issubdtype(x.dtype, np.integer):
+            np.testing.assert_array_equal(x, y, err_msg=f"{label}{jax.tree_util.keystr(path)}")
+        else:
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=atol, err_msg=f"{label}{jax.tree_util.keystr(path)}")
+
+
+@pytest.fixture(scope="module")
+def env():
+    ec = st.EnvConsts.build()
+    sc = scenario.make([3.0], t_end=2.0)
+    return ec, sc
+
+
+RTOL_X64 = 1e-10  # float64: jit/vmap and eager differ only by operation order
+
+
+def _distinct_states(ec, sc, n, seed):
+    """n distinct states away from rest: s0 with perturbed pose, speeds, fibre lengths and a full
+    sensor history (cheaper than warm-up rollouts, and every leaf that matters differs)."""
+    s0 = st.reset(ec, sc)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        ps = s0.phys
+        dt_ = ps.qpos.dtype
+        qpos = ps.qpos + jnp.asarray(rng.normal(size=9) * 0.03, dt_)
+        qvel = ps.qvel + jnp.asarray(rng.normal(size=9) * 0.3, dt_)
+        l_ce = ps.mus.l_ce * jnp.asarray(1 + 0.02 * rng.normal(size=(2, 9)), dt_)
+        act = jnp.asarray(rng.uniform(0.01, 0.6, size=(2, 9)), dt_)
+        ring = s0.ring_aff * jnp.asarray(1 + 0.01 * rng.normal(size=s0.ring_aff.shape), dt_)
+        out.append(s0.replace(phys=ps.replace(qpos=qpos, qvel=qvel, mus=ps.mus.replace(l_ce=l_ce, act=act)),
+                              ring_aff=ring, t=jnp.asarray(60, jnp.int32)))
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *out)
+
+
+def test_jit_vmap_step_equals_eager_unbatched_step_for_each_member_in_float64():
+    with jax.enable_x64(True):
+        ec = st.EnvConsts.build(dtype=jnp.float64)
+        sc = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), scenario.make([3.0], t_end=2.0))
+        w0 = jnp.asarray(wparams.defaults())
+        ws = w0 * (1 + 0.05 * jax.random.normal(jax.random.key(1), (2, 64), jnp.float64))
+        ws = jnp.clip(ws, jnp.asarray(wparams.lower()), jnp.asarray(wparams.upper()))
+        dc = jnp.asarray([5.0, 2.0, 3.0, 0.05, 0.1])
+        states = _distinct_states(ec, sc, 2, seed=5)
+        got = jax.jit(jax.vmap(lambda w, s: st.step(ec, w, dc, sc, s)))(ws, states)
+        for i in range(2):
+            s_i = jax.tree_util.tree_map(lambda x: x[i], states)
+            want = st.step(ec, ws[i], dc, sc, s_i)  # eager: op by op, no jit
+            _leaves_close(jax.tree_util.tree_map(lambda x: x[i], got), want, RTOL_X64, 1e-12, f"member {i}")
+        assert not np.allclose(np.asarray(got.phys.qvel[0]), np.asarray(got.phys.qvel[1]))
+
+
+def test_scan_of_n_steps_equals_n_single_steps(env):
+    ec, sc = env
+    w = jnp.asarray(wparams.defaults(), jnp.float32)
+    dc = jnp.zeros(5, jnp.float32)
+    s0 = st.reset(ec, sc)
+    n = 25
+    _, s_scan = jax.jit(lambda s: rollout.rollout(ec, w, dc, sc, s, n))(s0)
+    one = jax.jit(lambda s: st.step(ec, w, dc, sc, s))
+    s = s0
+    for _ in range(n):
+        s = one(s)
+    _leaves_close(s_scan, s, RTOL_F32, ATOL_F32, "scan vs loop")
+    assert int(s.t) == n
+
+
+def test_non_finite_state_is_flagged_and_frozen_not_propagated(env):
+    ec, sc = env
+    w = jnp.asarray(wparams.defaults(), jnp.float32)
+    dc = jnp.zeros(5, jnp.float32)
+    s0 = st.reset(ec, sc)
+    bad = s0.replace(phys=s0.phys.replace(qvel=s0.phys.qvel.at[4].set(jnp.nan)))
+    m, s = jax.jit(lambda s: rollout.rollout(ec, w, dc, sc, s, 20))(bad)
+    assert bool(s.done) and bool(m.fallen)
+    for name in ("x_fall", "v_step", "e_met", "t_ds", "d_steady", "cost_of_transport"):
+        assert np.all(np.isfinite(np.asarray(getattr(m, name)))), name
+
+
+def test_out_of_range_step_size_is_refused_with_a_clear_error():
+    from envs import physics
+    with pytest.raises(ValueError, match=r"dt = 0.002 s is outside"):
+        physics.PhysConsts.build(dt=2e-3)
+    with pytest.raises(ValueError, match=r"does not divide the neural delays"):
+        st.EnvConsts.build(dt=3e-4)
+    with pytest.raises(ValueError, match="energy model"):
+        st.EnvConsts.build(energy="bogus")
