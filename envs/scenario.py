@@ -42,10 +42,14 @@ class Scenario:
         return self.v_tgt.shape[-1]
 
 
+def segment_index(sc: Scenario, t: jnp.ndarray) -> jnp.ndarray:
+    """() int: the last segment that has started at time t (s)."""
+    return jnp.clip(jnp.sum(t >= sc.seg_start) - 1, 0, sc.n_seg - 1)
+
+
 def target_speed(sc: Scenario, t: jnp.ndarray) -> jnp.ndarray:
     """v_tgt at time t (s): the target of the last segment that has started."""
-    k = jnp.sum(t >= sc.seg_start) - 1
-    return sc.v_tgt[jnp.clip(k, 0, sc.n_seg - 1)]
+    return sc.v_tgt[segment_index(sc, t)]
 
 
 def push_force(sc: Scenario, t: jnp.ndarray) -> jnp.ndarray:
@@ -60,8 +64,8 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
          push_end: Sequence[float] | None = None) -> Scenario:
     """Build a scenario on the host.
 
-    v_avg windows: each segment is averaged from `settle` s after its start (or its start, if the
-    segment is shorter than `settle`... then from its midpoint) to its end (t_end for the last).
+    v_avg windows: each segment is averaged from `settle` s after its start to its end (t_end for
+    the last); a segment not longer than `settle` is averaged over its second half.
     `rough_seed=None` gives flat ground; otherwise a 10 m section of +-2 cm roughness from the seed
     starting at `rough_start` m (paper §II-C).
     """

@@ -22,11 +22,12 @@ import numpy as np
 from flax import struct
 
 from envs import measures, physics
-from envs.scenario import Scenario, push_force, target_speed
+from envs.scenario import Scenario, push_force, segment_index, target_speed
 from neuromech import delay, metabolics, reflex, sensors, skeleton, terrain
 from neuromech.body import Body, DEFAULT, DEG
 
 N_DC = 5  # Δc_1..Δc_5
+SEGMENT_W = True  # `step` accepts w (64,) or one w per target-speed segment (n_seg, 64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,10 +145,14 @@ def reset(ec: EnvConsts, sc: Scenario, pose: Pose = Pose()) -> EnvState:
 
 
 def step(ec: EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario, s: EnvState) -> EnvState:
-    """One closed-loop step of dt. w (64,) control parameters; dc (5,) Δc_1..5 (see CONTRACTS.md)."""
+    """One closed-loop step of dt. dc (5,) Δc_1..5 (see CONTRACTS.md); w (64,) control parameters,
+    or (n_seg, 64) one row per target-speed segment (the K policy of Eq. (1) evaluated at each
+    segment's v_tgt: the controller switches with the command)."""
     ps = s.phys
     dtype = ps.qpos.dtype
     t_now = s.t.astype(dtype) * ec.dt
+    if w.ndim == 2:  # static: shapes decide, never values
+        w = w[segment_index(sc, t_now)]
     sd, pullback = physics.sense(ec.phys, ps, sc.terrain)
 
     with jax.named_scope("delays"):

@@ -13,6 +13,10 @@ A non-finite cost becomes `costs.PENALTY` (never a crash, never NaN in the ES).
 
 Randomness: root = key(seed) is split into k_init and k_run; generation g uses fold_in(k_run, g),
 split into k_ask and k_tell (then one key per search). A resumed run therefore makes the same draws.
+
+Devices (`optim.sharding`, docs/sharding.md): with more than one device (all visible ones unless
+`devices=` says otherwise), the (P, C) batch handed to `evaluate` is split over a ('pop', 'sc') mesh
+and the measures are gathered back; ask, map, cost and tell run replicated. One device: unchanged.
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ from evosax.algorithms import CMA_ES, Sep_CMA_ES
 from flax import struct
 
 from optim import costs
+from optim import sharding as sharding_mod
 
 ALGORITHMS = {"CMA_ES": CMA_ES, "Sep_CMA_ES": Sep_CMA_ES}
 FLOAT = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32, or float64 under jax_enable_x64
@@ -104,8 +109,11 @@ def _split_cols(x, S: int, n_per: int):
     return jnp.swapaxes(x, 0, 1)
 
 
-def evaluate_population(problem: Problem, evaluate: Callable, z):
-    """Score z (S, P, n_z): returns J (S, P) finite, branch (S, P) int32, measures (S, P, n_per)."""
+def evaluate_population(problem: Problem, evaluate: Callable, z, layout: sharding_mod.BatchLayout | None = None):
+    """Score z (S, P, n_z): returns J (S, P) finite, branch (S, P) int32, measures (S, P, n_per).
+
+    layout (`optim.sharding.make_layout(P, C)`): run the rollout batch split over its mesh (padded to
+    `layout.padded` rows) and gather the measures; None: as it is (one device)."""
     S, P, n_per = z.shape[0], z.shape[1], problem.n_per
     v = problem.sc.v_tgt.reshape((S, n_per) + problem.sc.v_tgt.shape[1:])  # (S, n_per, n_seg)
     with jax.named_scope("param_map"):
@@ -114,7 +122,12 @@ def evaluate_population(problem: Problem, evaluate: Callable, z):
         w, dc = jax.vmap(per_pop)(problem.pmap, z, v)  # (S, P, n_per, n_seg, n), (S, P, n_per, 5)
         to_cols = lambda x: jnp.swapaxes(x, 0, 1).reshape((P, S * n_per) + x.shape[3:])
     with jax.named_scope("rollout"):
-        m = evaluate(to_cols(w), to_cols(dc))  # Measures (P, C)
+        w, dc = to_cols(w), to_cols(dc)
+        if layout is not None:  # split (P_padded, C) over the devices; each runs its block only
+            w, dc = layout.shard_batch((layout.pad(w), layout.pad(dc)))
+        m = evaluate(w, dc)  # Measures (P, C)
+        if layout is not None:  # gather: everything after this runs replicated, as on one device
+            m = jax.tree.map(layout.unpad, layout.replicate(layout.shard_batch(m)))
     m = jax.tree.map(lambda x: _split_cols(x, S, n_per), m)  # (S, P, n_per)
     with jax.named_scope("cost"):
         sc = jax.tree.map(lambda x: x.reshape((S, n_per) + x.shape[1:]), problem.sc)
@@ -132,11 +145,13 @@ class Search:
     """CMA-ES over `problem` with the injected batched rollout `evaluate` (see module docstring).
 
     population: candidates per search per generation; sigma0: initial step size in z units;
-    seed: root of every key; algorithm: "CMA_ES" or "Sep_CMA_ES".
+    seed: root of every key; algorithm: "CMA_ES" or "Sep_CMA_ES";
+    devices: None = every visible device, an int n = the first n of `jax.devices()` (1: no sharding),
+    or a list of devices. `layout` is the resulting `optim.sharding.BatchLayout` (None on one device).
     """
 
     def __init__(self, problem: Problem, evaluate: Callable, *, population: int, sigma0: float,
-                 seed: int, algorithm: str = "CMA_ES"):
+                 seed: int, algorithm: str = "CMA_ES", devices=None):
         if algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {sorted(ALGORITHMS)}, got {algorithm!r}")
         if population < 2:
@@ -148,8 +163,13 @@ class Search:
                                         solution=jnp.zeros(problem.n_z, FLOAT))
         self.es_params = self.es.default_params.replace(std_init=jnp.asarray(sigma0, FLOAT))
         self.k_init, self.k_run = jax.random.split(jax.random.key(seed))
+        self.layout = sharding_mod.make_layout(self.population, self.problem.sc.v_tgt.shape[0], devices)
         donate = () if jax.default_backend() == "cpu" else (0,)  # CPU cannot donate
-        self._generation = jax.jit(self._generation_fn, donate_argnums=donate)
+        if self.layout is None:
+            self._generation = jax.jit(self._generation_fn, donate_argnums=donate)
+        else:  # state and log come back whole on every device
+            self._generation = jax.jit(self._generation_fn, donate_argnums=donate,
+                                       out_shardings=self.layout.replicated)
         self.n_traces = 0  # how often the generation was traced (should stay 1 per search)
 
     # ------------------------------------------------------------ state
@@ -180,7 +200,9 @@ class Search:
         with jax.named_scope("ask"), _third_party():
             z, es = jax.vmap(self.es.ask, in_axes=(0, 0, None))(jax.random.split(k_ask, S), state.es,
                                                                  self.es_params)
-        J, branch, m = evaluate_population(self.problem, self.evaluate, z)
+        if self.layout is not None:  # z stays whole: tell reduces over P exactly as on one device
+            z = self.layout.replicate(z)
+        J, branch, m = evaluate_population(self.problem, self.evaluate, z, self.layout)
         with jax.named_scope("tell"), _third_party():
             es, _ = jax.vmap(self.es.tell, in_axes=(0, 0, 0, 0, None))(jax.random.split(k_tell, S), z,
                                                                        J, es, self.es_params)
@@ -199,7 +221,10 @@ class Search:
 
     def step(self, state: SearchState, g: int) -> tuple[SearchState, GenLog]:
         """Run generation g (0-based) from `state` (which may be donated)."""
-        return self._generation(state, self.key(g))
+        if self.layout is None:
+            return self._generation(state, self.key(g))
+        put = self.layout.put_replicated  # a no-op for a state that came out of the previous step
+        return self._generation(put(state), put(self.key(g)))
 
     def run(self, state: SearchState, start: int, stop: int,
             on_generation: Callable[[int, SearchState, GenLog, float], None] | None = None) -> SearchState:

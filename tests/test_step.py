@@ -51,8 +51,27 @@ def _distinct_states(ec, sc, n, seed):
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *out)
 
 
-def test_jit_vmap_step_equals_eager_unbatched_step_for_each_member_in_float64():
-    with jax.enable_x64(True):
+def test_jit_vmap_step_equals_unbatched_step_for_each_member_in_float64():
+    """jit(vmap(step)) against the unbatched step of each member, in float64 to 1e-10.
+
+    The reference is the unbatched step under jit: executed eagerly (op by op) the full step first
+    compiles every primitive separately, minutes on a 2-core CPU; the eager equality of the parts is
+    checked where it is cheap (tests/test_reflex.py, tests/test_measures.py). Run in a fresh float64
+    process: toggling x64 inside a process that already compiled float32 versions of the same
+    functions can hit JAX's executable cache with the wrong dtypes."""
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
+    code = "import sys; sys.path.insert(0, 'tests'); import test_step; test_step._x64_equivalence(); print('OK')"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
+
+
+def _x64_equivalence():
+    assert jax.config.jax_enable_x64
+    if True:
         ec = st.EnvConsts.build(dtype=jnp.float64)
         sc = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), scenario.make([3.0], t_end=2.0))
         w0 = jnp.asarray(wparams.defaults())
@@ -61,9 +80,10 @@ def test_jit_vmap_step_equals_eager_unbatched_step_for_each_member_in_float64():
         dc = jnp.asarray([5.0, 2.0, 3.0, 0.05, 0.1])
         states = _distinct_states(ec, sc, 2, seed=5)
         got = jax.jit(jax.vmap(lambda w, s: st.step(ec, w, dc, sc, s)))(ws, states)
+        one = jax.jit(lambda w, s: st.step(ec, w, dc, sc, s))
         for i in range(2):
             s_i = jax.tree_util.tree_map(lambda x: x[i], states)
-            want = st.step(ec, ws[i], dc, sc, s_i)  # eager: op by op, no jit
+            want = one(ws[i], s_i)  # unbatched
             _leaves_close(jax.tree_util.tree_map(lambda x: x[i], got), want, RTOL_X64, 1e-12, f"member {i}")
         assert not np.allclose(np.asarray(got.phys.qvel[0]), np.asarray(got.phys.qvel[1]))
 

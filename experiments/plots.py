@@ -1,0 +1,568 @@
+"""Paper-style figures of a result folder (Song & Geyer 2015, Figs. 3-6) and the recorded trajectory.
+
+    neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
+
+Figures land next to the result: `RESULT/fig3.png`, `fig3.svg`, ... (docs/figures.md).
+
+  Fig. 3  gait cycle of the right leg (trunk lean, hip / knee / ankle angles, joint torques, vertical
+          ground force), mean +- sd over the cycles inside each rollout's first v_avg window.
+  Fig. 4  (a) commanded vs actual speed, (b) step length vs actual speed, from a w sweep's
+          `sweep.json` + `best_measures.json` (no simulation).
+  Fig. 5  speed over time through a speed change (rollouts with 2 target segments): v_step, v_tgt.
+  Fig. 6  tracking (rollouts with 3 or more target segments): v_step vs v_tgt.
+
+Figs. 3, 5 and 6 read `RESULT/trajectory.npz`, written by `record_result` (it re-simulates the stored
+best once with `envs.rollout.record`). A figure whose data the result does not have is skipped with a
+message, never an error.
+
+Conventions of the plotted angles (paper Fig. 3 caption): positive = forward trunk lean, hip flexion,
+knee flexion, ankle dorsiflexion, in degrees, from the inner angles phi (facts convention):
+hip flexion = 180 - phi_h, knee flexion = 180 - phi_k, ankle dorsiflexion = 90 - phi_a. Joint torques
+are the muscle torques on the inner angles, + = hip extension, knee extension, ankle plantarflexion (N m).
+The vertical ground force is the right foot's normal force (heel + ball) in body weights.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+TRAJ_FILE = "trajectory.npz"
+TRAJ_VERSION = 1
+DEFAULT_STRIDE = 10  # record every 10th step: 200 Hz at dt = 0.5 ms
+TD_THRESHOLD = 5.0  # N: a foot is on the ground when its normal force exceeds this
+TD_DEBOUNCE = 0.05  # s: a re-contact sooner than this after lift-off is a bounce (as envs.measures)
+N_CYCLE = 101  # samples of a resampled gait cycle, 0..100 %
+FIG3_SPEEDS = (2.4, 3.2, 3.9)  # m/s: the speeds of paper Fig. 3, the default rollouts of a sweep
+G = 9.81
+FIGS = (3, 4, 5, 6)
+TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "grf", "stim", "act", "f_mtu", "vx", "v_step", "v_tgt",
+               "phase", "done")
+STEADY_BRANCHES = ("success", "steady")
+
+Progress = Callable[[str], None]
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------- result folder helpers
+def result_dir(path: str | Path) -> Path:
+    """The result folder of `path` (a folder, or a file inside one)."""
+    p = Path(path)
+    return p.parent if p.is_file() else p
+
+
+def load_config(res: Path):
+    from experiments import config as config_mod
+    resolved = res / "config.resolved.json"
+    if not resolved.is_file():
+        raise FileNotFoundError(f"{res} holds no config.resolved.json (not a result folder of `neuromech run`)")
+    return config_mod.validate(json.loads(resolved.read_text()), resolved)
+
+
+def source_hash(res: Path) -> str:
+    """sha256 over the files a recording depends on: the resolved config and the stored best parameters
+    (and a dc result's fixed K). A trajectory.npz with another hash is stale."""
+    res = Path(res)
+    files = [res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json",
+                                                                                 res / "best_dc.json"]
+    try:
+        k = json.loads((res / "config.resolved.json").read_text()).get("init", {}).get("K")
+        if k and (res / "best_dc.json").is_file():
+            files.append(Path(k))
+    except (OSError, ValueError):
+        pass
+    h = hashlib.sha256()
+    for f in files:
+        if f.is_file():
+            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _pick(cfg, searches: Sequence[int] | None, speeds: Sequence[float] | None) -> list[tuple[int, int]]:
+    """(search i, scenario j) pairs to record: the first terrain seed of every schedule of the chosen
+    searches. Default searches: all if at most 3, else the steady ones nearest to FIG3_SPEEDS."""
+    specs = cfg.scenario_specs()
+    n_search = len(specs)
+    if searches is None:
+        if cfg.search == "w" and speeds:
+            searches = sorted({min(range(n_search), key=lambda i: abs(cfg.speeds[i] - v)) for v in speeds})
+        elif n_search <= 3:
+            searches = list(range(n_search))
+        else:
+            searches = sorted({min(range(n_search), key=lambda i: abs(cfg.speeds[i] - v)) for v in FIG3_SPEEDS})
+    bad = [i for i in searches if not 0 <= i < n_search]
+    if bad:
+        raise ValueError(f"search indices {bad} out of range 0..{n_search - 1}")
+    n_seeds = len(cfg.terrain.seeds) if cfg.terrain.kind == "rough" else 1
+    return [(i, j) for i in searches for j in range(0, len(specs[i]), n_seeds)]
+
+
+class _Heartbeat:
+    """Prints `msg (elapsed)` every `every` s while a long call runs."""
+
+    def __init__(self, msg: str, progress: Progress, every: float = 15.0):
+        self.msg, self.progress, self.every = msg, progress, every
+        self._stop = threading.Event()
+        self._t0 = time.perf_counter()
+        self._th = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        while not self._stop.wait(self.every):
+            self.progress(f"  {self.msg} ... {time.perf_counter() - self._t0:.0f} s")
+
+    def __enter__(self):
+        self._th.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._th.join()
+
+
+def record_result(result: str | Path, t_sim: float | None = None, stride: int = DEFAULT_STRIDE,
+                  searches: Sequence[int] | None = None, speeds: Sequence[float] | None = None,
+                  save: bool = True, progress: Progress = _say) -> dict:
+    """Re-simulate a result's stored best and record it (`envs.rollout.record`, every `stride`-th step).
+
+    Rebuilds the scenarios from `config.resolved.json` (`cfg.scenario_specs()`, `envs.scenario.make`)
+    and the parameters exactly as `neuromech replay` does (`runner.result_maps`, z = 0). One rollout per
+    schedule of each chosen search (first terrain seed), all in one vmapped, jitted recording.
+    t_sim (s) overrides the config's rollout length. Writes `RESULT/trajectory.npz` if `save`; returns
+    its arrays (`load_trajectory` format).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from envs import rollout, scenario, step
+    from experiments import config as config_mod
+    from experiments import runner
+    from optim import maps
+
+    res = result_dir(result)
+    cfg = load_config(res)
+    if t_sim is not None:
+        cfg = config_mod.override(cfg, t_sim=t_sim)
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    pairs = _pick(cfg, searches, speeds)
+    specs = cfg.scenario_specs()
+    chosen = [specs[i][j] for i, j in pairs]
+    n_steps = (cfg.n_steps // stride) * stride
+    if n_steps == 0:
+        raise ValueError(f"t_sim = {cfg.t_sim} s is shorter than one stride ({stride} steps of {cfg.dt} s)")
+    labels = [s.label for s in chosen]
+    progress(f"[{cfg.name}] recording {len(chosen)} rollout(s) {', '.join(labels)}: {n_steps * cfg.dt:g} s at "
+             f"dt {cfg.dt * 1e3:g} ms ({n_steps} steps, every {stride}th kept)")
+
+    made = [scenario.make(s.v_tgt, s.seg_start, t_end=s.t_end, settle=s.settle, rough_seed=s.rough_seed,
+                          rough_start=s.rough_start) for s in chosen]
+    sc = jax.tree.map(lambda *x: jnp.stack(x), *made)
+    pmap = runner.result_maps(cfg, res)
+    ws, dcs = [], []
+    for (i, _), m_sc in zip(pairs, made):
+        pm = maps.unstack(pmap, i)
+        w, dc = pm.apply(jnp.zeros(pm.n_z, jnp.float32), m_sc.v_tgt)
+        ws.append(w)
+        dcs.append(dc)
+    w, dc = jnp.stack(ws), jnp.stack(dcs)
+    n_seg = sc.v_tgt.shape[-1]
+    if n_seg == 1:
+        w = w[:, 0]  # one w (64,) per rollout, as runner.build_evaluate
+    ec = step.EnvConsts.build(dt=cfg.dt)
+    # not jitted as a whole: envs.step.reset builds the pose with NumPy (untraceable); the scans compile
+    f = jax.vmap(lambda w1, dc1, sc1: rollout.record(ec, w1, dc1, sc1, n_steps, stride))
+    t0 = time.perf_counter()
+    with _Heartbeat("compiling and simulating", progress):
+        traj, meas = jax.block_until_ready(f(w, dc, sc))
+    progress(f"[{cfg.name}] recorded in {time.perf_counter() - t0:.1f} s (compile included)")
+
+    data = {k: np.asarray(getattr(traj, k)) for k in TRAJ_FIELDS}
+    data.update(label=np.array(labels), search=np.array([i for i, _ in pairs], np.int32),
+                seg_v_tgt=np.asarray(sc.v_tgt), seg_start=np.asarray(sc.seg_start),
+                win_start=np.asarray(sc.win_start), win_end=np.asarray(sc.win_end),
+                terrain=np.asarray(sc.terrain))
+    for k in ("v_avg", "step_len_mean", "fallen", "x_fall", "t_reach", "cost_of_transport", "d_steady"):
+        if hasattr(meas, k):
+            data[f"meas_{k}"] = np.asarray(getattr(meas, k))
+    meta = {"version": TRAJ_VERSION, "config": cfg.name, "search_kind": cfg.search, "dt": cfg.dt,
+            "stride": stride, "t_sim": n_steps * cfg.dt, "body_mass": float(ec.body.seg.mass),
+            "source_hash": source_hash(res), "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    data["meta"] = np.array(json.dumps(meta))
+    for r, lab in enumerate(labels):
+        fell = bool(data["done"][r].any())
+        v = ", ".join(f"{x:.3f}" for x in np.atleast_1d(data.get("meas_v_avg", np.zeros((len(labels), 1)))[r]))
+        progress(f"  {lab}: {'FELL at t = %.2f s' % data['t'][r][data['done'][r]][0] if fell else 'upright'}; "
+                 f"v_avg per window = [{v}] m/s")
+    if save:
+        save_trajectory(res / TRAJ_FILE, data)
+        progress(f"[{cfg.name}] wrote {res / TRAJ_FILE}")
+    return data
+
+
+def save_trajectory(path: str | Path, data: dict) -> Path:
+    """Write a trajectory dict (arrays with a leading rollout axis, `meta` a JSON string) atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **data)
+    tmp.replace(path)
+    return path
+
+
+def load_trajectory(path: str | Path) -> dict:
+    """trajectory.npz as a dict of arrays (leading axis = rollout) plus `meta` (a dict)."""
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    d["meta"] = json.loads(str(d["meta"])) if "meta" in d else {}
+    missing = [k for k in ("t", "qpos", "phi", "tau", "grf", "v_step", "v_tgt", "label") if k not in d]
+    if missing:
+        raise ValueError(f"{path}: not a trajectory file (missing {missing})")
+    return d
+
+
+def trajectory_for(res: Path, record: bool | None = None, t_sim: float | None = None,
+                   stride: int = DEFAULT_STRIDE, progress: Progress = _say) -> dict | None:
+    """The result's trajectory: the stored trajectory.npz, or a new recording.
+
+    record=None: record if the file is missing or stale (its source hash differs from the result's);
+    True: always record; False: never (None if there is no file).
+    """
+    path = res / TRAJ_FILE
+    if record is not True and path.is_file():
+        d = load_trajectory(path)
+        stored = d["meta"].get("source_hash")
+        fresh = stored is None or stored == source_hash(res)
+        wanted_t = t_sim is None or abs(float(d["meta"].get("t_sim", -1)) - t_sim) < 1e-9
+        if (fresh and wanted_t) or record is False:
+            if not fresh:
+                progress(f"warning: {path} is older than the result's parameters (re-record with --record)")
+            progress(f"using {path} ({', '.join(map(str, d['label']))})")
+            return d
+        progress(f"{path} is {'stale' if not fresh else 'of another t_sim'}; recording again")
+    if record is False:
+        return None
+    return record_result(res, t_sim=t_sim, stride=stride, progress=progress)
+
+
+# ---------------------------------------------------------------- gait-cycle analysis (Fig. 3)
+def touchdowns(t: np.ndarray, fn: np.ndarray, threshold: float = TD_THRESHOLD,
+               debounce: float = TD_DEBOUNCE) -> tuple[np.ndarray, np.ndarray]:
+    """(touch-down times, lift-off times) of one foot from its normal force fn (n,) N at times t (n,) s.
+
+    A touch-down is fn crossing `threshold` upwards, at least `debounce` s after the last lift-off
+    (else a bounce: the stance goes on). Crossing times are interpolated linearly between samples.
+    """
+    t, fn = np.asarray(t, np.float64), np.asarray(fn, np.float64)
+    on = fn > threshold
+
+    def cross(i):  # threshold crossing between samples i-1 and i
+        f0, f1 = fn[i - 1], fn[i]
+        a = 0.0 if f1 == f0 else (threshold - f0) / (f1 - f0)
+        return t[i - 1] + np.clip(a, 0.0, 1.0) * (t[i] - t[i - 1])
+
+    tds, los = [], []
+    last_lo = -np.inf
+    for i in range(1, on.size):
+        if on[i] and not on[i - 1]:
+            tc = cross(i)
+            if los and tc - last_lo < debounce:
+                los.pop()  # a bounce: the stance goes on, its lift-off was not one
+            else:
+                tds.append(tc)
+        elif on[i - 1] and not on[i]:
+            last_lo = cross(i)
+            los.append(last_lo)
+    return np.asarray(tds), np.asarray(los)
+
+
+def cycle_quantities(d: dict, r: int, leg: int = 0) -> dict[str, np.ndarray]:
+    """The Fig. 3 signals (n,) of rollout r for one leg, in plot units (deg, N m, body weights)."""
+    mass = float(d["meta"].get("body_mass", 80.0))
+    phi = np.rad2deg(np.asarray(d["phi"][r], np.float64))  # (n, 2, 3)
+    tau = np.asarray(d["tau"][r], np.float64)
+    return {
+        "trunk": np.rad2deg(np.asarray(d["qpos"][r][:, 2], np.float64)),
+        "hip": 180.0 - phi[:, leg, 0],
+        "knee": 180.0 - phi[:, leg, 1],
+        "ankle": 90.0 - phi[:, leg, 2],
+        "tau_hip": tau[:, leg, 0],
+        "tau_knee": tau[:, leg, 1],
+        "tau_ankle": tau[:, leg, 2],
+        "grf": np.asarray(d["grf"][r][:, leg, 1], np.float64) / (mass * G),
+    }
+
+
+def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = 0,
+                threshold: float = TD_THRESHOLD) -> dict:
+    """Cut rollout r at the touch-downs of `leg`, resample every cycle to 0..100 % (N_CYCLE samples).
+
+    Cycles are kept if they lie inside v_avg window `window` (None: anywhere) and end before a fall.
+    If none lies in the window, every complete cycle before a fall is used but the first (the start
+    transient). Returns {"pct": (N_CYCLE,), "<quantity>": (n_cycles, N_CYCLE), "stance_pct": (n_cycles,),
+    "speed": (n_cycles,) m/s, "bounds": (n_cycles, 2) s, "in_window": bool}.
+    """
+    t = np.asarray(d["t"][r], np.float64)
+    q = cycle_quantities(d, r, leg)
+    fn = np.asarray(d["grf"][r][:, leg, 1], np.float64)
+    tds, los = touchdowns(t, fn, threshold)
+    done = np.asarray(d["done"][r]) if "done" in d else np.zeros(t.size, bool)
+    t_end = t[done][0] if done.any() else t[-1]
+    bounds = [(a, b) for a, b in zip(tds[:-1], tds[1:]) if b <= t_end]
+    in_window = window is not None and "win_start" in d
+    if in_window:
+        w0, w1 = float(d["win_start"][r][window]), float(d["win_end"][r][window])
+        inside = [(a, b) for a, b in bounds if a >= w0 - 1e-9 and b <= w1 + 1e-9]
+        if inside:
+            bounds = inside
+        else:
+            in_window = False
+            bounds = bounds[1:]
+    pct = np.linspace(0.0, 100.0, N_CYCLE)
+    out = {k: np.zeros((len(bounds), N_CYCLE)) for k in q}
+    stance, speed = np.zeros(len(bounds)), np.zeros(len(bounds))
+    x = np.asarray(d["qpos"][r][:, 0], np.float64)
+    for c, (a, b) in enumerate(bounds):
+        tc = a + pct / 100.0 * (b - a)
+        for k, v in q.items():
+            out[k][c] = np.interp(tc, t, v)
+        lo = los[(los > a) & (los < b)]
+        stance[c] = 100.0 * (lo[0] - a) / (b - a) if lo.size else np.nan
+        speed[c] = (np.interp(b, t, x) - np.interp(a, t, x)) / (b - a)
+    out.update(pct=pct, stance_pct=stance, speed=speed, bounds=np.asarray(bounds).reshape(-1, 2),
+               in_window=in_window)
+    return out
+
+
+# ---------------------------------------------------------------- figures
+def _figure(w: float, h: float):
+    from matplotlib.figure import Figure
+    return Figure(figsize=(w, h), layout="constrained")
+
+
+def _save(fig, res: Path, name: str) -> list[Path]:
+    paths = [res / f"{name}.png", res / f"{name}.svg"]
+    for p in paths:
+        fig.savefig(p, dpi=150 if p.suffix == ".png" else None)
+    return paths
+
+
+FIG3_PANELS = (  # (key, row, col, title, y label)
+    ("trunk", 0, 0, "trunk lean", "forward lean (deg)"),
+    ("hip", 0, 1, "hip angle", "flexion (deg)"),
+    ("knee", 0, 2, "knee angle", "flexion (deg)"),
+    ("ankle", 0, 3, "ankle angle", "dorsiflexion (deg)"),
+    ("grf", 1, 0, "vertical GRF", "F_z (body weight)"),
+    ("tau_hip", 1, 1, "hip torque", "extension (N m)"),
+    ("tau_knee", 1, 2, "knee torque", "extension (N m)"),
+    ("tau_ankle", 1, 3, "ankle torque", "plantarflexion (N m)"),
+)
+
+
+def fig3(d: dict, progress: Progress = _say):
+    """Paper Fig. 3 from a trajectory dict; None (with a message) if no rollout has a complete cycle.
+
+    One colour per rollout; line = mean over the gait cycles (right leg, touch-down to touch-down),
+    band = +- 1 sd; dotted vertical line = mean toe-off. Figure attribute `fig3_data` holds, per
+    rollout label, the `gait_cycles` dict that was plotted.
+    """
+    cycles = {}
+    for r, lab in enumerate(map(str, d["label"])):
+        g = gait_cycles(d, r)
+        n = g["bounds"].shape[0]
+        if n == 0:
+            progress(f"fig3: rollout {lab} has no complete gait cycle of the right leg; left out")
+            continue
+        if not g["in_window"]:
+            progress(f"fig3: rollout {lab}: no cycle inside its v_avg window; using {n} cycles after the first")
+        cycles[lab] = g
+    if not cycles:
+        return None
+    fig = _figure(13, 5.6)
+    axs = fig.subplots(2, 4, sharex=True)
+    colors = [f"C{k}" for k in range(10)]
+    for k, (lab, g) in enumerate(cycles.items()):
+        c = colors[k % 10]
+        name = f"{lab}: {np.mean(g['speed']):.2f} m/s (n = {g['bounds'].shape[0]})"
+        for key, row, col, title, ylab in FIG3_PANELS:
+            ax = axs[row, col]
+            mean, sd = g[key].mean(axis=0), g[key].std(axis=0)
+            ax.fill_between(g["pct"], mean - sd, mean + sd, color=c, alpha=0.2, lw=0)
+            ax.plot(g["pct"], mean, color=c, lw=1.6, label=name, gid=f"{lab}:{key}")
+            st = np.nanmean(g["stance_pct"]) if np.isfinite(g["stance_pct"]).any() else None
+            if st is not None:
+                ax.axvline(st, color=c, ls=":", lw=1)
+    for key, row, col, title, ylab in FIG3_PANELS:
+        ax = axs[row, col]
+        ax.set_title(title, fontsize=10)
+        ax.set_ylabel(ylab)
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        ax.set_xlim(0, 100)
+        if row == 1:
+            ax.set_xlabel("gait cycle (%)")
+    axs[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Running kinematics and dynamics over the gait cycle (right leg, touch-down to touch-down; "
+                 "mean ± sd, dotted: toe-off)", fontsize=10)
+    fig.fig3_data = cycles
+    return fig
+
+
+def _sweep_rows(res: Path) -> list[dict] | None:
+    sw, bm = res / "sweep.json", res / "best_measures.json"
+    if not (sw.is_file() and bm.is_file()):
+        return None
+    s, m = json.loads(sw.read_text()), json.loads(bm.read_text())
+    rows = []
+    for i, (v, b) in enumerate(zip(s["v_tgt"], s["branch"])):
+        scen = m["searches"][i]["scenarios"].values()
+        num = lambda x: float(x) if not isinstance(x, str) else float("nan")
+        v_avg = [num(np.atleast_1d(sc["v_avg"])[0]) for sc in scen if "v_avg" in sc]
+        sl = [num(np.atleast_1d(sc["step_len_mean"])[0]) for sc in scen if "step_len_mean" in sc]
+        rows.append({"v_tgt": float(v), "branch": b, "v_avg": float(np.mean(v_avg)) if v_avg else math.nan,
+                     "step_len": float(np.mean(sl)) if sl else math.nan})
+    return rows
+
+
+def fig4(res: Path, progress: Progress = _say):
+    """Paper Fig. 4 from a w-sweep result (sweep.json + best_measures.json); None if it has none.
+
+    (a) actual speed v_avg (mean over terrain seeds) vs commanded v_tgt, (b) step length vs v_avg.
+    Filled: searches that ended in steady running (branch success / steady); hollow grey: the others.
+    The human step lengths of the paper (Cavagna et al. 1988) are not drawn (no formula to state).
+    `fig.fig4_data` holds the rows plotted.
+    """
+    rows = _sweep_rows(Path(res))
+    if rows is None:
+        progress("fig4: skipped, the result has no sweep.json + best_measures.json (Fig. 4 needs a w sweep)")
+        return None
+    steady = [r for r in rows if r["branch"] in STEADY_BRANCHES]
+    other = [r for r in rows if r["branch"] not in STEADY_BRANCHES]
+    fig = _figure(9, 4)
+    ax_a, ax_b = fig.subplots(1, 2)
+    vt = np.array([r["v_tgt"] for r in rows])
+    lo, hi = float(vt.min()) - 0.2, float(vt.max()) + 0.2
+    ax_a.plot([lo, hi], [lo, hi], color="0.6", ls="--", lw=1, label="v = v_tgt")
+    if steady:
+        ax_a.plot([r["v_tgt"] for r in steady], [r["v_avg"] for r in steady], "o-", color="C0", ms=4,
+                  label="w per speed (steady)", gid="fig4a_steady")
+        ax_b.plot([r["v_avg"] for r in steady], [r["step_len"] for r in steady], "o-", color="C0", ms=4,
+                  label="w per speed (steady)", gid="fig4b_steady")
+    if other:
+        ax_a.plot([r["v_tgt"] for r in other], [r["v_avg"] for r in other], "o", mfc="none", color="0.5",
+                  ms=4, label="not steady", gid="fig4a_other")
+    ax_a.set_xlabel("target speed v_tgt (m/s)")
+    ax_a.set_ylabel("actual speed v_avg (m/s)")
+    ax_a.set_title("(a) commanded vs actual speed", fontsize=10)
+    ax_a.legend(fontsize=8)
+    ax_b.set_xlabel("actual speed v_avg (m/s)")
+    ax_b.set_ylabel("step length (m)")
+    ax_b.set_title("(b) step length", fontsize=10)
+    if steady:
+        ax_b.legend(fontsize=8)
+    else:
+        progress("fig4: no speed reached steady running; panel (b) is empty")
+    fig.fig4_data = rows
+    return fig
+
+
+def _speed_rollouts(d: dict, n_seg_ok: Callable[[int], bool]) -> list[int]:
+    seg = np.asarray(d["seg_v_tgt"]) if "seg_v_tgt" in d else None
+    if seg is None:
+        return []
+    seg = seg.reshape(seg.shape[0], -1)
+    return [r for r in range(seg.shape[0]) if n_seg_ok(seg.shape[1])]
+
+
+def speed_figure(d: dict, rollouts: Sequence[int], title: str):
+    """Speed over time of the given rollouts: v_step (solid), v_tgt (dashed), pelvis vx (faint)."""
+    fig = _figure(9, 3.8)
+    ax = fig.subplots()
+    for k, r in enumerate(rollouts):
+        lab, c = str(d["label"][r]), f"C{k % 10}"
+        t = d["t"][r]
+        if "vx" in d:
+            ax.plot(t, d["vx"][r], color=c, lw=0.5, alpha=0.35, label=f"{lab}: pelvis v_x", gid=f"{lab}:vx")
+        ax.plot(t, d["v_step"][r], color=c, lw=1.8, label=f"{lab}: v_step", gid=f"{lab}:v_step")
+        ax.plot(t, d["v_tgt"][r], color=c, lw=1.2, ls="--", label=f"{lab}: v_tgt", gid=f"{lab}:v_tgt")
+        if "done" in d and np.asarray(d["done"][r]).any():
+            tf = float(t[np.asarray(d["done"][r])][0])
+            ax.axvline(tf, color=c, lw=1, ls=":")
+            ax.annotate("fall", (tf, ax.get_ylim()[1]), color=c, fontsize=8, va="top")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("speed (m/s)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, ncol=min(3, len(rollouts)), loc="best")
+    return fig
+
+
+def fig5(d: dict, progress: Progress = _say):
+    """Paper Fig. 5: speed through a speed change (rollouts with exactly 2 target segments)."""
+    rs = _speed_rollouts(d, lambda n: n == 2)
+    if not rs:
+        progress("fig5: skipped, the trajectory has no rollout with one speed change (2 target segments)")
+        return None
+    return speed_figure(d, rs, "Speed change under the speed policy: step speed v_step vs target v_tgt")
+
+
+def fig6(d: dict, progress: Progress = _say):
+    """Paper Fig. 6: tracking a target that changes several times (rollouts with >= 3 segments)."""
+    rs = _speed_rollouts(d, lambda n: n >= 3)
+    if not rs:
+        progress("fig6: skipped, the trajectory has no tracking rollout (3 or more target segments)")
+        return None
+    return speed_figure(d, rs, "Speed tracking: step speed v_step vs target v_tgt")
+
+
+def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | None = None,
+                t_sim: float | None = None, stride: int = DEFAULT_STRIDE,
+                progress: Progress = _say) -> dict[int, list[Path]]:
+    """Make the requested figures of a result folder; {figure number: files written} (skipped ones absent)."""
+    res = result_dir(result)
+    if not (res / "config.resolved.json").is_file() and not (res / TRAJ_FILE).is_file():
+        raise FileNotFoundError(f"{res} holds no config.resolved.json (not a result folder of `neuromech run`)")
+    bad = [f for f in figs if f not in FIGS]
+    if bad:
+        raise ValueError(f"unknown figure(s) {bad}; choose from {list(FIGS)}")
+    out: dict[int, list[Path]] = {}
+    if 4 in figs:
+        f = fig4(res, progress)
+        if f is not None:
+            out[4] = _save(f, res, "fig4")
+    need = [n for n in figs if n in (3, 5, 6)]
+    if need:
+        if (res / "config.resolved.json").is_file():
+            d = trajectory_for(res, record=record, t_sim=t_sim, stride=stride, progress=progress)
+        else:
+            d = load_trajectory(res / TRAJ_FILE)
+        if d is None:
+            progress(f"figs {need}: skipped, no {TRAJ_FILE} (run without --no-record to record one)")
+        else:
+            for n, fn in ((3, fig3), (5, fig5), (6, fig6)):
+                if n in need:
+                    f = fn(d, progress)
+                    if f is not None:
+                        out[n] = _save(f, res, f"fig{n}")
+    for n, paths in sorted(out.items()):
+        progress(f"fig{n}: wrote {', '.join(str(p) for p in paths)}")
+    return out
+
+
+def cli_plot(args) -> int:
+    """`neuromech plot` (arguments from experiments.cli)."""
+    try:
+        figs = [int(x) for x in str(args.figs).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--figs takes numbers from {list(FIGS)} separated by commas, got {args.figs!r}")
+    record = True if args.record else (False if args.no_record else None)
+    out = plot_result(args.result, figs, record=record, t_sim=args.t_sim, stride=args.stride)
+    if not out:
+        _say("no figure could be made from this result")
+    return 0
