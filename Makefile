@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 CONFIG  ?= smoke
 
-.PHONY: run test test-x64 bench bench-quick clean
+.PHONY: run test test-x64 bench bench-quick clean video-deps
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -27,6 +27,12 @@ bench: $(STAMP)
 
 bench-quick: $(STAMP)
 	JAX_PLATFORMS=cpu $(BIN)/python benchmarks/bench_step.py --quick
+
+# headless rendering and mp4 encoding for `neuromech replay --video` (docs/figures.md): the OSMesa
+# software OpenGL library (CPU machines; GPU machines use EGL) and the `video` extra (imageio-ffmpeg)
+video-deps: $(STAMP)
+	apt-get install -y libosmesa6 || (apt-get update && apt-get install -y libosmesa6)
+	$(BIN)/pip install -q -e ".[test,video]"
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

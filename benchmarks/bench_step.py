@@ -159,16 +159,39 @@ def _trip_count(instr: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
+_DT_BYTES = {"pred": 1, "s8": 1, "u8": 1, "s16": 2, "u16": 2, "f16": 2, "bf16": 2, "s32": 4, "u32": 4,
+             "f32": 4, "s64": 8, "u64": 8, "f64": 8}
+
+
+def _out_bytes(instr: str, op: str) -> int:
+    """Bytes of an instruction's result (all tuple elements)."""
+    ty = instr.split("=", 1)[1].split(f" {op}(", 1)[0]
+    n = 0
+    for dt, dims in re.findall(r"\b(pred|[subf]\d+|bf16)\[([\d,]*)\]", ty):
+        k = 1
+        for d in dims.split(","):
+            if d:
+                k *= int(d)
+        n += k * _DT_BYTES.get(dt, 4)
+    return n
+
+
 def _count_computation(comps, name, depth=0) -> dict:
     """Kernel-like instructions of one computation (nested loops multiplied by their trip count)."""
     by_op: dict[str, int] = {}
     targets: dict[str, int] = {}
     nested = []
     total = 0
+    out_bytes = 0
+    biggest = []
     for ins in comps.get(name, []):
         op = _opcode(ins)
         if op in _FREE_OPS:
             continue
+        if op not in ("while", "call"):
+            nb = _out_bytes(ins, op)
+            out_bytes += nb
+            biggest.append((nb, op, ins.split("=", 1)[1].split(f" {op}(", 1)[0].strip()[:80]))
         if op == "while" and depth < 4:
             body = _attr(ins, "body")
             n = _trip_count(ins)
@@ -179,11 +202,14 @@ def _count_computation(comps, name, depth=0) -> dict:
             continue
         if op in ("call", "conditional", "async-start") and depth < 4:
             called = _attr(ins, "to_apply") or _attr(ins, "calls")
-            if called in comps and op == "call":
+            if called in comps and op == "call":  # e.g. a GPU command buffer (CUDA graph) of kernels
                 sub = _count_computation(comps, called, depth + 1)
                 total += sub["kernels"]
+                out_bytes += sub["out_bytes"]
                 for k, v in sub["by_op"].items():
                     by_op[k] = by_op.get(k, 0) + v
+                key = "calls (command buffers)" if "command_buffer" in called else "calls"
+                by_op[key] = by_op.get(key, 0) + 1
                 continue
         if op == "custom-call":
             t = re.search(r'custom_call_target="([^"]+)"', ins)
@@ -191,8 +217,10 @@ def _count_computation(comps, name, depth=0) -> dict:
             targets[t] = targets.get(t, 0) + 1
         by_op[op] = by_op.get(op, 0) + 1
         total += 1
+    biggest.sort(reverse=True)
     return {"kernels": total, "by_op": dict(sorted(by_op.items(), key=lambda kv: -kv[1])),
-            "custom_call_targets": targets, "nested_loops": nested}
+            "custom_call_targets": targets, "nested_loops": nested, "out_bytes": out_bytes,
+            "largest_outputs": [{"bytes": b, "op": o, "shape": t} for b, o, t in biggest[:8]]}
 
 
 def count_kernels(hlo_text: str, unroll: int = 1) -> dict:
@@ -203,17 +231,21 @@ def count_kernels(hlo_text: str, unroll: int = 1) -> dict:
     a device-to-host round trip. On CPU the fusion decisions differ: there the count is an estimate.
     """
     comps, entry = _parse_hlo(hlo_text)
-    loops = []
-    for ins in comps.get(entry, []):
-        if _opcode(ins) == "while":
-            body = _attr(ins, "body")
-            loops.append((len(comps.get(body, [])), body, ins))
+    loops = []  # the time scan: prefer the entry's while loops, else any (e.g. wrapped in a call)
+    for cname in [entry] + [c for c in comps if c != entry]:
+        for ins in comps.get(cname, []):
+            if _opcode(ins) == "while":
+                body = _attr(ins, "body")
+                loops.append((cname == entry, _trip_count(ins) or 0, len(comps.get(body, [])), body, ins))
+        if loops and cname == entry:
+            break
     if not loops:
-        return {"error": "no while loop in the entry computation"}
-    _, body, ins = max(loops)
+        return {"error": "no while loop in the compiled HLO"}
+    *_, body, ins = max(loops)
     res = _count_computation(comps, body)
     res.update(scan_body=body, trip_count=_trip_count(ins), unroll=unroll,
                kernels_per_step=res["kernels"] / max(unroll, 1),
+               out_bytes_per_step=res["out_bytes"] / max(unroll, 1),
                entry_kernels_outside_loop=sum(1 for i in comps[entry] if _opcode(i) not in _FREE_OPS) - len(loops),
                n_instructions_in_body=len(comps.get(body, [])))
     return res
@@ -393,7 +425,7 @@ def bench_rollout(env: Env, batch: int, unroll: int, args, cache_counts) -> dict
     row = {
         "kind": "rollout", "batch": batch, "unroll": unroll, "steps": args.steps, "dt": env.dt,
         "lower_s": lower_s, "compile_s": compile_s, "cache_hit": hit, "warmup_s": warm_s,
-        "run_s": run_s, "run_s_all": times,
+        "run_s": run_s, "run_s_all": times, "run_s_min": min(times),
         "us_per_batched_step": run_s / args.steps * 1e6,
         "us_per_env_step": run_s / n * 1e6,
         "env_steps_per_s": n / run_s,
@@ -401,6 +433,7 @@ def bench_rollout(env: Env, batch: int, unroll: int, args, cache_counts) -> dict
         "peak_mem_bytes": peak, "bytes_in_use": in_use,
         "xla_memory": _mem_analysis(compiled),
         "kernels_per_step": kern.get("kernels_per_step"),
+        "kernel_out_bytes_per_env_step": (kern["out_bytes_per_step"] / batch) if "out_bytes_per_step" in kern else None,
         "donated": donate, "frac_done": done, "all_finite": finite,
         "t_end_s": float(np.asarray(s_end.t).max()) * env.dt,
     }
@@ -717,12 +750,33 @@ def print_tables(res: dict) -> None:
             top = ", ".join(f"{op} {n}" for op, n in list(k["by_op"].items())[:8])
             cc = ", ".join(f"{t} {n}" for t, n in k["custom_call_targets"].items())
             print(f"  {name}: {k['kernels_per_step']:.0f}  [{top}]" + (f"  custom calls: {cc}" if cc else ""))
+            print(f"      bytes written by them per step: {k['out_bytes_per_step'] / 2**10:.0f} KiB; largest: "
+                  + ", ".join(f"{x['op']} {x['shape'].split('{')[0]}" for x in k["largest_outputs"][:4]))
             for nl in k["nested_loops"]:
                 print(f"      nested loop {nl['body']}: trip {nl['trip_count']}, {nl['kernels_per_iter']} per iter")
     oc = res.get("one_step_cost")
     if oc and oc.get("cost"):
         c = oc["cost"]
         print("\nXLA cost analysis of one unbatched step: " + ", ".join(f"{k} {v:.4g}" for k, v in c.items()))
+    if rows and mj:
+        ok = [r for r in mj if "error" not in r]
+        best_c = max(ok, key=lambda r: r["env_steps_per_s"]) if ok else None
+        one_c = [r for r in ok if r["method"] == "mj_step(nstep) C loop"]
+        best = max(rows, key=lambda r: r["env_steps_per_s"])
+        if best_c:
+            print(f"\nbest full step {best['env_steps_per_s']:.3g} env-steps/s (batch {best['batch']}, unroll "
+                  f"{best['unroll']}) = {best['env_steps_per_s'] / best_c['env_steps_per_s']:.2f} x C MuJoCo's "
+                  f"skeleton-only best ({best_c['method']}, {best_c['nthread']} thread(s))"
+                  + (f", {best['env_steps_per_s'] / one_c[0]['env_steps_per_s']:.2f} x one C thread" if one_c else ""))
+    if rows:
+        for r in rows:
+            k = r.get("kernels_per_step")
+            if k and r["batch"] <= 64 and meta["backend"] != "cpu":
+                print(f"launch floor at batch {r['batch']}: {k:.0f} kernels x 3-5 us = {3 * k:.0f}-{5 * k:.0f} us per "
+                      f"batched step (measured {r['us_per_batched_step']:.0f})")
+            elif k and r["batch"] <= 64:
+                print(f"batch {r['batch']}: {k:.0f} kernel-like ops per step in the CPU HLO; if a GPU launched as many, "
+                      f"at 3-5 us each: {3 * k:.0f}-{5 * k:.0f} us per batched step (run --count-kernels there)")
     if "state_bytes" in res:
         print(f"EnvState per member: {res['state_bytes']} bytes  {res['state_breakdown']}")
 
@@ -754,7 +808,8 @@ def main(argv=None) -> int:
             "jaxlib": getattr(__import__("jaxlib"), "__version__", None),
             "mujoco": mujoco.__version__, "mujoco_mjx": _version("mujoco-mjx"),
             "backend": jax.default_backend(), "device_kind": dev.device_kind, "n_devices": jax.device_count(),
-            "cpu_count": os.cpu_count(), "x64": bool(jax.config.jax_enable_x64),
+            "cpu_count": os.cpu_count(), "x64": _x64(jax),
+            "loadavg_at_start": _loadavg(),
             "cache_dir": None if args.no_cache else args.cache_dir, "repeats": args.repeats,
             "steps": args.steps, "dt": args.dt, "quick": args.quick,
             "xla_flags": os.environ.get("XLA_FLAGS"),
@@ -768,6 +823,7 @@ def main(argv=None) -> int:
             res["meta"]["total_wall_s"] = time.perf_counter() - t_start
             pathlib.Path(args.out).write_text(json.dumps(res, indent=1, default=_json_default))
 
+    common = {k: res["meta"][k] for k in ("device_kind", "backend", "jax", "mujoco", "date", "command", "label")}
     env = Env(args.dt)
     res["state_bytes"] = env.state_bytes()
     res["state_breakdown"] = env.state_breakdown()
@@ -780,7 +836,7 @@ def main(argv=None) -> int:
                 except Exception as e:  # noqa: BLE001 -- e.g. out of memory: keep the other rows
                     row = {"kind": "rollout", "batch": b, "unroll": u, "error": f"{type(e).__name__}: {e}"[:2000]}
                     print(f"batch {b} unroll {u}: {row['error'][:300]}", file=sys.stderr)
-                res["rows"].append(row)
+                res["rows"].append({**row, **common})
                 if "error" not in row:
                     print(f"  batch {b:>6} unroll {u}: compile {row['compile_s']:.1f} s, "
                           f"{row['us_per_batched_step']:.1f} us/batched step, {row['env_steps_per_s']:.3g} env-steps/s",
@@ -788,18 +844,17 @@ def main(argv=None) -> int:
                 dump()
 
     if args.profile_stages or args.count_kernels:
-        res["stages"] = bench_stages(env, args, cache_counts, time_them=args.profile_stages,
-                                     out_kernels=res["kernels"])
+        res["stages"] = [{**r, **common} for r in bench_stages(env, args, cache_counts, time_them=args.profile_stages,
+                                                                 out_kernels=res["kernels"])]
         dump()
     if args.count_kernels:
         res["one_step_cost"] = one_step_cost(env)
         dump()
 
     if not args.no_mujoco:
-        res["mujoco_c"] = bench_mujoco(env, args)
+        res["mujoco_c"] = [{**r, **common} for r in bench_mujoco(env, args)]
         dump()
 
-    res["rows"] = [r for r in res["rows"] if "error" not in r] + [r for r in res["rows"] if "error" in r]
     ok_rows = [r for r in res["rows"] if "error" not in r]
     res["rows"] = ok_rows + [r for r in res["rows"] if "error" in r]
     print_tables({**res, "rows": ok_rows})
@@ -807,9 +862,26 @@ def main(argv=None) -> int:
         if "error" in r:
             print(f"ERROR batch {r['batch']} unroll {r['unroll']}: {r['error'][:300]}")
     res["meta"]["total_wall_s"] = time.perf_counter() - t_start
-    print(f"\ntotal wall {res['meta']['total_wall_s']:.1f} s" + (f"; results -> {args.out}" if args.out else ""))
+    res["meta"]["loadavg_at_end"] = _loadavg()
+    print(f"\nload average at start {res['meta']['loadavg_at_start']}, at end {res['meta']['loadavg_at_end']} "
+          f"(other processes on this machine distort CPU timings)")
+    print(f"total wall {res['meta']['total_wall_s']:.1f} s" + (f"; results -> {args.out}" if args.out else ""))
     dump()
     return 0
+
+
+def _x64(jax) -> bool:
+    try:
+        return bool(jax.config.read("jax_enable_x64"))
+    except Exception:  # noqa: BLE001
+        return bool(getattr(jax.config, "jax_enable_x64", False))
+
+
+def _loadavg():
+    try:
+        return list(os.getloadavg())
+    except (AttributeError, OSError):
+        return None
 
 
 def _version(dist: str):

@@ -1,7 +1,8 @@
 """`neuromech` command line: run a search, replay a result, list the configs.
 
     neuromech run CONFIG [--resume] [--out DIR] [--generations N] [--population N]
-    neuromech replay RESULT
+    neuromech replay RESULT [--video PATH]
+    neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
     neuromech list
 
 CONFIG is a name (`smoke`) or a TOML path. Outputs go to results/<name>/ (or --out): the best
@@ -144,6 +145,9 @@ def cmd_run(args) -> int:
 
 # ---------------------------------------------------------------- replay
 def cmd_replay(args) -> int:
+    if args.video:  # choose the headless OpenGL backend before anything imports mujoco
+        from experiments import video
+        video.setup_gl()
     from experiments import runner
     from optim import costs
     from optim.search import evaluate_point
@@ -170,7 +174,15 @@ def cmd_replay(args) -> int:
               + (f", stored best J = {was:.6g}" if was is not None else ""))
         for j, name in enumerate(lab[i]):
             print(f"  {name}: " + ", ".join(f"{k} = {v}" for k, v in runner.measures_dict(m, i, j).items()))
+    if args.video:
+        video.replay_video(res_dir, args.video)
     return 0
+
+
+# ---------------------------------------------------------------- plot
+def cmd_plot(args) -> int:
+    from experiments import plots
+    return plots.cli_plot(args)
 
 
 # ---------------------------------------------------------------- list
@@ -194,7 +206,17 @@ def parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
     rp = sub.add_parser("replay", help="re-evaluate a stored result and print its measures")
     rp.add_argument("result", help="a result folder (or a file in it)")
+    rp.add_argument("--video", metavar="PATH", help="also render the stored best to a video (mp4; docs/figures.md)")
     rp.set_defaults(func=cmd_replay)
+    pl = sub.add_parser("plot", help="paper-style Figs. 3-6 of a result (PNG + SVG in the result folder)")
+    pl.add_argument("result", help="a result folder (or a file in it)")
+    pl.add_argument("--figs", default="3,4,5,6", help="figure numbers, comma separated (default 3,4,5,6)")
+    rec = pl.add_mutually_exclusive_group()
+    rec.add_argument("--record", action="store_true", help="record trajectory.npz again even if it is current")
+    rec.add_argument("--no-record", action="store_true", help="never simulate; skip figures without trajectory.npz")
+    pl.add_argument("--t-sim", type=float, help="record this long (s) instead of the config's t_sim")
+    pl.add_argument("--stride", type=int, default=10, help="keep every N-th step when recording (default 10)")
+    pl.set_defaults(func=cmd_plot)
     ls = sub.add_parser("list", help="the packaged configs with a one-line description")
     ls.set_defaults(func=cmd_list)
     return p

@@ -136,7 +136,7 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
 
     Rebuilds the scenarios from `config.resolved.json` (`cfg.scenario_specs()`, `envs.scenario.make`)
     and the parameters exactly as `neuromech replay` does (`runner.result_maps`, z = 0). One rollout per
-    schedule of each chosen search (first terrain seed), all in one vmapped, jitted recording.
+    schedule of each chosen search (first terrain seed), all in one vmapped recording (its scans compile).
     t_sim (s) overrides the config's rollout length. Writes `RESULT/trajectory.npz` if `save`; returns
     its arrays (`load_trajectory` format).
     """
@@ -206,23 +206,30 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
     if save:
         save_trajectory(res / TRAJ_FILE, data)
         progress(f"[{cfg.name}] wrote {res / TRAJ_FILE}")
-    return data
+    return {**data, "meta": meta}
 
 
 def save_trajectory(path: str | Path, data: dict) -> Path:
     """Write a trajectory dict (arrays with a leading rollout axis, `meta` a JSON string) atomically."""
     path = Path(path)
+    data = {**data, "meta": np.array(json.dumps(meta_of(data)))}
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(tmp, **data)
     tmp.replace(path)
     return path
 
 
+def meta_of(d: dict) -> dict:
+    """A trajectory's meta as a dict (stored as a JSON string in the npz)."""
+    m = d.get("meta", {})
+    return m if isinstance(m, dict) else json.loads(str(m))
+
+
 def load_trajectory(path: str | Path) -> dict:
     """trajectory.npz as a dict of arrays (leading axis = rollout) plus `meta` (a dict)."""
     with np.load(path, allow_pickle=False) as z:
         d = {k: z[k] for k in z.files}
-    d["meta"] = json.loads(str(d["meta"])) if "meta" in d else {}
+    d["meta"] = meta_of(d)
     missing = [k for k in ("t", "qpos", "phi", "tau", "grf", "v_step", "v_tgt", "label") if k not in d]
     if missing:
         raise ValueError(f"{path}: not a trajectory file (missing {missing})")
@@ -239,9 +246,9 @@ def trajectory_for(res: Path, record: bool | None = None, t_sim: float | None = 
     path = res / TRAJ_FILE
     if record is not True and path.is_file():
         d = load_trajectory(path)
-        stored = d["meta"].get("source_hash")
+        stored = meta_of(d).get("source_hash")
         fresh = stored is None or stored == source_hash(res)
-        wanted_t = t_sim is None or abs(float(d["meta"].get("t_sim", -1)) - t_sim) < 1e-9
+        wanted_t = t_sim is None or abs(float(meta_of(d).get("t_sim", -1)) - t_sim) < 1e-9
         if (fresh and wanted_t) or record is False:
             if not fresh:
                 progress(f"warning: {path} is older than the result's parameters (re-record with --record)")
@@ -286,7 +293,7 @@ def touchdowns(t: np.ndarray, fn: np.ndarray, threshold: float = TD_THRESHOLD,
 
 def cycle_quantities(d: dict, r: int, leg: int = 0) -> dict[str, np.ndarray]:
     """The Fig. 3 signals (n,) of rollout r for one leg, in plot units (deg, N m, body weights)."""
-    mass = float(d["meta"].get("body_mass", 80.0))
+    mass = float(meta_of(d).get("body_mass", 80.0))
     phi = np.rad2deg(np.asarray(d["phi"][r], np.float64))  # (n, 2, 3)
     tau = np.asarray(d["tau"][r], np.float64)
     return {

@@ -5,7 +5,7 @@
 
 The physics MJCF (`neuromech.skeleton.mjcf`) is not changed: rendering compiles a copy of its text with
 the flat floor replaced by the scenario's ground (boxes where it is flat, a height field over the rough
-section, drawn in another colour), a sky, a 1 m checker on the flat ground, and a directional light.
+section, drawn in another colour), a sky, a 0.5 m checker on the flat ground, and a directional light.
 The left leg is drawn darker than the right. qpos is the recorded one (same joint order).
 
 Headless OpenGL: `setup_gl()` picks MUJOCO_GL if set, else `egl` on a machine with an NVIDIA GPU, else
@@ -31,7 +31,7 @@ import numpy as np
 DEFAULT_FPS = 50
 DEFAULT_SIZE = (640, 360)  # width, height (px)
 CAM_DISTANCE = 3.2  # m
-CAM_ELEVATION = -8.0  # deg
+CAM_ELEVATION = -12.0  # deg
 CAM_LOOKAT_Z = 0.85  # m, fixed height (the camera follows the trunk's x only)
 GROUND_HALF_Y = 1.0  # m
 BODY_GROUP, GROUND_GROUP = 0, 2  # geom groups: hide the body with geomgroup[0] = 0
@@ -102,9 +102,9 @@ def ground_xml(heights: np.ndarray | None) -> tuple[str, str]:
 
     assets = ['<texture name="sky" type="skybox" builtin="gradient" rgb1=".55 .7 .9" rgb2="1 1 1" '
               'width="256" height="256"/>',
-              '<texture name="grid" type="2d" builtin="checker" rgb1=".86 .86 .82" rgb2=".74 .74 .7" '
+              '<texture name="grid" type="2d" builtin="checker" rgb1=".9 .9 .86" rgb2=".62 .62 .6" '
               'width="64" height="64"/>',
-              '<material name="ground" texture="grid" texrepeat="0.5 0.5" texuniform="true"/>']
+              '<material name="ground" texture="grid" texrepeat="1 1" texuniform="true"/>']
     geoms = []
     box = lambda name, x0, x1: (f'<geom name="{name}" type="box" pos="{(x0 + x1) / 2:.6g} 0 -0.05" '
                                 f'size="{(x1 - x0) / 2:.6g} {GROUND_HALF_Y} 0.05" material="ground" '
@@ -127,11 +127,12 @@ def ground_xml(heights: np.ndarray | None) -> tuple[str, str]:
                       f'{GROUND_HALF_Y} {hi - lo:.6g} 0.05" elevation="{data}"/>')
         geoms += [box("ground_before", -far, x0), box("ground_after", x1, far),
                   f'<geom name="rough" type="hfield" hfield="rough" pos="{(x0 + x1) / 2:.6g} 0 {lo:.6g}" '
-                  f'rgba=".72 .6 .45 1" group="{GROUND_GROUP}"/>']
+                  f'rgba=".85 .68 .45 1" group="{GROUND_GROUP}"/>']
     return "\n    ".join(assets), "\n    ".join(geoms)
 
 
-def render_mjcf(heights: np.ndarray | None = None, body=None, width: int = 1920, height: int = 1080) -> str:
+def render_mjcf(heights: np.ndarray | None = None, body=None, width: int = 1920, height: int = 1080,
+                shadows: bool = True) -> str:
     """The MJCF text used for rendering only: the physics MJCF with the floor and light replaced."""
     from neuromech import skeleton
     from neuromech.body import DEFAULT
@@ -143,22 +144,25 @@ def render_mjcf(heights: np.ndarray | None = None, body=None, width: int = 1920,
         raise ValueError("neuromech.skeleton.mjcf changed shape (one floor geom, one light expected)")
     assets, ground = ground_xml(heights)
     xml = xml.replace(floor[0], "    " + ground)
-    xml = xml.replace(light[0], '    <light directional="true" pos="0 -3 4" dir="0 .6 -.8" diffuse=".7 .7 .7"/>')
+    xml = xml.replace(light[0], '    <light directional="true" pos="0 -3 4" dir="0 .3 -1" diffuse=".6 .6 .6"'
+                      f' castshadow="{str(shadows).lower()}"/>')
     # the ground boxes are 20 km long: fix the model extent so the clip planes (znear, zfar are in
     # units of the extent) stay at 2 cm and 100 m instead of growing with the ground
     head = (f'  <statistic extent="2" center="0 0 0.8"/>\n'
             f'  <visual><global offwidth="{width}" offheight="{height}"/><map znear="0.01" zfar="50"/>'
-            f'<quality shadowsize="2048"/></visual>\n  <asset>\n    {assets}\n  </asset>\n  <worldbody>')
+            f'<quality shadowsize="2048"/>'
+            f'<headlight ambient=".4 .4 .4" diffuse=".5 .5 .5" specular=".1 .1 .1"/></visual>\n  <asset>\n    {assets}\n  </asset>\n  <worldbody>')
     return xml.replace("  <worldbody>", head, 1)
 
 
-def render_model(heights: np.ndarray | None = None, body=None, width: int = 1920, height: int = 1080):
+def render_model(heights: np.ndarray | None = None, body=None, width: int = 1920, height: int = 1080,
+                 shadows: bool = True):
     """Compiled render model; checked to have the physics model's joints; left leg darker."""
     import mujoco
 
     from neuromech import skeleton
 
-    m = mujoco.MjModel.from_xml_string(render_mjcf(heights, body, width, height))
+    m = mujoco.MjModel.from_xml_string(render_mjcf(heights, body, width, height, shadows))
     names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, i) for i in range(m.njnt))
     if m.nq != skeleton.NQ or names != skeleton.JOINT_NAMES:
         raise ValueError(f"render model joints {names} differ from the physics model's {skeleton.JOINT_NAMES}")
@@ -173,10 +177,10 @@ class FrameRenderer:
     """Renders qpos (9,) to RGB frames (height, width, 3) uint8 with a camera following the trunk x."""
 
     def __init__(self, heights: np.ndarray | None = None, width: int = DEFAULT_SIZE[0],
-                 height: int = DEFAULT_SIZE[1], body=None, show_body: bool = True):
+                 height: int = DEFAULT_SIZE[1], body=None, show_body: bool = True, shadows: bool = True):
         import mujoco
 
-        self.model = render_model(heights, body, max(width, 64), max(height, 64))
+        self.model = render_model(heights, body, max(width, 64), max(height, 64), shadows)
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, height=height, width=width)
         self.cam = mujoco.MjvCamera()

@@ -1,0 +1,227 @@
+"""Figures (experiments/plots.py) from small stored results built here: a synthetic, exactly periodic
+trajectory.npz (no simulation), a synthetic w sweep; and one short real recording (slow: it compiles
+the recording rollout once)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import cli, plots
+
+PERIOD = 0.7  # s, synthetic gait cycle
+DT_S = 0.005  # s between samples (stride 10 at dt 0.5 ms)
+STANCE = 0.35  # stance fraction of the synthetic cycle
+TD0 = 0.35  # s, first right touch-down
+MASS = 80.0
+ANGLE_TOL = 0.25  # deg: the touch-down is found ~0.3 ms late by the 5 N threshold on a sine ramp
+TORQUE_TOL = 0.5  # N m
+
+
+def _shape(p):
+    """Analytic Fig. 3 quantities at cycle phase p in [0, 1) (plot units)."""
+    return {
+        "trunk": 6.0 + 2.0 * np.sin(4 * np.pi * p),
+        "hip": 30.0 * np.cos(2 * np.pi * p),
+        "knee": 20.0 + 60.0 * np.sin(np.pi * p) ** 2,
+        "ankle": 10.0 * np.sin(2 * np.pi * p),
+        "tau_hip": 80.0 * np.sin(2 * np.pi * p),
+        "tau_knee": -40.0 * np.cos(2 * np.pi * p),
+        "tau_ankle": 100.0 * np.sin(np.pi * p) ** 2,
+    }
+
+
+def _fn(p):
+    """Normal force (N) at cycle phase p: a sine hump over the stance, 0 in swing."""
+    return np.where(p < STANCE, 2.5 * MASS * 9.81 * np.sin(np.pi * np.minimum(p, STANCE) / STANCE), 0.0)
+
+
+def synthetic_trajectory(v_seg=(3.0,), seg_start=(0.0,), t_end=4.2, labels=("v3.00",), win=(1.0, 4.2)):
+    """A trajectory dict in the trajectory.npz format: every rollout the same periodic gait at 3 m/s."""
+    t = DT_S * np.arange(1, int(round(t_end / DT_S)) + 1)
+    n, R = t.size, len(labels)
+    p_r = ((t - TD0) / PERIOD) % 1.0
+    p_l = (p_r + 0.5) % 1.0
+    s = _shape(p_r)
+    sl = _shape(p_l)
+    deg = np.deg2rad
+    phi = np.zeros((n, 2, 3))
+    tau = np.zeros((n, 2, 3))
+    for leg, q in ((0, s), (1, sl)):
+        phi[:, leg] = np.stack([np.pi - deg(q["hip"]), np.pi - deg(q["knee"]), np.pi / 2 - deg(q["ankle"])], -1)
+        tau[:, leg] = np.stack([q["tau_hip"], q["tau_knee"], q["tau_ankle"]], -1)
+    qpos = np.zeros((n, 9))
+    qpos[:, 0] = 0.5 + 3.0 * t
+    qpos[:, 1] = 0.95
+    qpos[:, 2] = deg(s["trunk"])
+    grf = np.zeros((n, 2, 2))
+    grf[:, 0, 1], grf[:, 1, 1] = _fn(p_r), _fn(p_l)
+    v_seg = np.asarray(v_seg, np.float32)
+    starts = np.asarray(seg_start, np.float32)
+    v_tgt = v_seg[np.searchsorted(starts, t, side="right") - 1]
+    rep = lambda a: np.repeat(a[None], R, axis=0).astype(np.float32)
+    v_step = rep(3.0 + 0.1 * np.sin(t)) + 0.05 * np.arange(R)[:, None]
+    d = {"t": rep(t), "qpos": rep(qpos), "qvel": rep(np.zeros((n, 9))), "phi": rep(phi), "tau": rep(tau),
+         "grf": rep(grf), "stim": rep(np.zeros((n, 2, 9))), "act": rep(np.zeros((n, 2, 9))),
+         "f_mtu": rep(np.zeros((n, 2, 9))), "vx": rep(3.0 + 0.3 * np.sin(2 * np.pi * t / PERIOD)),
+         "v_step": v_step, "v_tgt": rep(v_tgt), "phase": np.zeros((R, n, 2), np.int32),
+         "done": np.zeros((R, n), bool), "label": np.array(labels), "search": np.zeros(R, np.int32),
+         "seg_v_tgt": rep(v_seg), "seg_start": rep(starts), "win_start": rep(np.full(v_seg.size, win[0])),
+         "win_end": rep(np.full(v_seg.size, win[1])), "terrain": rep(np.zeros(401)),
+         "meta": np.array(json.dumps({"version": 1, "config": "synthetic", "dt": 5e-4, "stride": 10,
+                                      "t_sim": t_end, "body_mass": MASS}))}
+    return d
+
+
+def make_result(tmp: Path, traj: dict | None = None, config: str = "smoke") -> Path:
+    """A result folder: config.resolved.json, best_w.json (the defaults) and, if given, trajectory.npz."""
+    from experiments import config as config_mod
+    from neuromech import wparams
+
+    res = tmp / "res"
+    res.mkdir()
+    cfg = config_mod.load(config)
+    (res / "config.resolved.json").write_text(cfg.model_dump_json(indent=2))
+    wparams.save(res / "best_w.json", wparams.defaults(), meta={"v_tgt": 3.0})
+    if traj is not None:
+        plots.save_trajectory(res / plots.TRAJ_FILE, traj)
+    return res
+
+
+def _lines(fig) -> dict:
+    return {ln.get_gid(): ln for ax in fig.axes for ln in ax.get_lines() if ln.get_gid()}
+
+
+def test_touchdowns_found_at_force_rise_and_bounces_ignored():
+    t = np.arange(0, 3.0, 0.001)
+    fn = np.where((t % 1.0) < 0.3, 500.0, 0.0)
+    fn[(t > 0.32) & (t < 0.34)] = 500.0  # a bounce 20 ms after lift-off: not a touch-down
+    tds, los = plots.touchdowns(t, fn)
+    np.testing.assert_allclose(tds, [1.0, 2.0], atol=1e-3)  # t = 0 starts in contact: no touch-down
+    np.testing.assert_allclose(los, [0.34, 1.3, 2.3], atol=1e-3)
+
+
+def test_fig3_plots_cycle_mean_of_trajectory_in_paper_sign_convention():
+    d = synthetic_trajectory()
+    fig = plots.fig3(d)
+    g = fig.fig3_data["v3.00"]
+    assert g["bounds"].shape == (4, 2) and g["in_window"]  # cycles starting at 1.05, 1.75, 2.45, 3.15 s
+    np.testing.assert_allclose(g["bounds"][:, 0], [1.05, 1.75, 2.45, 3.15], atol=1e-3)
+    lines = _lines(fig)
+    expect = _shape(np.linspace(0.0, 1.0, plots.N_CYCLE))  # periodic: phase 1 = phase 0
+    for key, ref in expect.items():
+        ln = lines[f"v3.00:{key}"]
+        np.testing.assert_allclose(ln.get_xdata(), np.linspace(0, 100, plots.N_CYCLE))
+        tol = TORQUE_TOL if key.startswith("tau") else ANGLE_TOL
+        np.testing.assert_allclose(ln.get_ydata(), ref, atol=tol, err_msg=key)
+        assert np.all(g[key].std(axis=0) < tol), key  # periodic data: the cycles agree
+    grf = lines["v3.00:grf"].get_ydata()
+    p = np.linspace(0.0, 1.0, plots.N_CYCLE)
+    np.testing.assert_allclose(grf, _fn(p) / (MASS * 9.81), atol=0.02)  # body weights
+    np.testing.assert_allclose(np.nanmean(g["stance_pct"]), 100 * STANCE, atol=0.2)
+    np.testing.assert_allclose(g["speed"], 3.0, atol=1e-6)
+
+
+def test_fig3_skips_rollout_without_complete_cycle_with_message():
+    d = synthetic_trajectory(t_end=0.6, win=(0.0, 0.6))  # one touch-down only
+    msgs = []
+    assert plots.fig3(d, msgs.append) is None
+    assert any("no complete gait cycle" in m for m in msgs)
+
+
+def test_plot_command_writes_fig3_png_and_svg_from_stored_trajectory(tmp_path):
+    res = make_result(tmp_path, synthetic_trajectory())
+    assert cli.main(["plot", str(res), "--figs", "3", "--no-record"]) == 0
+    png, svg = res / "fig3.png", res / "fig3.svg"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert b"<svg" in svg.read_bytes()[:2000]
+
+
+def test_plot_skips_figures_without_data_and_exits_0(tmp_path, capsys):
+    res = make_result(tmp_path)  # no trajectory, no sweep
+    assert cli.main(["plot", str(res), "--no-record"]) == 0
+    err = capsys.readouterr().err
+    assert "fig4: skipped" in err and "skipped, no trajectory.npz" in err
+    assert not list(res.glob("fig*"))
+
+
+def test_fig5_lines_equal_trajectory_speeds_through_speed_change(tmp_path):
+    d = synthetic_trajectory(v_seg=(2.4, 3.9), seg_start=(0.0, 2.0), labels=("acc", "dec"))
+    res = make_result(tmp_path, d)
+    out = plots.plot_result(res, figs=(5, 6), record=False)
+    assert set(out) == {5} and all(p.is_file() for p in out[5])  # 2 segments: Fig. 5, not Fig. 6
+    lines = _lines(plots.fig5(plots.load_trajectory(res / plots.TRAJ_FILE)))
+    for r, lab in enumerate(("acc", "dec")):
+        for key in ("v_step", "v_tgt", "vx"):
+            np.testing.assert_array_equal(lines[f"{lab}:{key}"].get_ydata(), d[key][r])
+            np.testing.assert_array_equal(lines[f"{lab}:{key}"].get_xdata(), d["t"][r])
+    np.testing.assert_array_equal(np.unique(lines["acc:v_tgt"].get_ydata()), np.float32([2.4, 3.9]))
+
+
+def test_fig6_lines_equal_trajectory_for_tracking_schedule(tmp_path):
+    d = synthetic_trajectory(v_seg=(3.0, 3.6, 2.6), seg_start=(0.0, 1.5, 3.0), labels=("track",))
+    res = make_result(tmp_path, d)
+    out = plots.plot_result(res, figs=(5, 6), record=False)
+    assert set(out) == {6} and (res / "fig6.png").is_file() and (res / "fig6.svg").is_file()
+    lines = _lines(plots.fig6(d))
+    np.testing.assert_array_equal(lines["track:v_tgt"].get_ydata(), d["v_tgt"][0])
+    np.testing.assert_array_equal(lines["track:v_step"].get_ydata(), d["v_step"][0])
+
+
+def _sweep(res: Path):
+    v = [2.4, 3.0, 3.6]
+    branch = ["steady", "fall", "success"]
+    (res / "sweep.json").write_text(json.dumps({"v_tgt": v, "files": [f"best_w_v{x:.2f}.json" for x in v],
+                                                "best_J": [10.0, 2900.0, 8.0], "branch": branch}))
+    scen = lambda va, sl: {"v_avg": va, "step_len_mean": sl}
+    bm = {"generation": 3, "searches": [
+        {"best_J": 10.0, "branch": "steady", "scenarios": {"v2.40_seed0": scen([2.38], [0.95]),
+                                                           "v2.40_seed1": scen([2.42], [1.05])}},
+        {"best_J": 2900.0, "branch": "fall", "scenarios": {"v3.00_seed0": scen([0.0], [0.0]),
+                                                           "v3.00_seed1": scen([0.0], [0.0])}},
+        {"best_J": 8.0, "branch": "success", "scenarios": {"v3.60_seed0": scen([3.55], [1.3]),
+                                                           "v3.60_seed1": scen(["nan"], [1.4])}}]}
+    (res / "best_measures.json").write_text(json.dumps(bm))
+
+
+def test_fig4_plots_sweep_speeds_and_step_lengths_of_steady_searches(tmp_path):
+    res = make_result(tmp_path)
+    _sweep(res)
+    assert cli.main(["plot", str(res), "--figs", "4"]) == 0
+    assert (res / "fig4.png").is_file() and (res / "fig4.svg").is_file()
+    lines = _lines(plots.fig4(res))
+    a, b = lines["fig4a_steady"], lines["fig4b_steady"]
+    np.testing.assert_allclose(a.get_xdata(), [2.4, 3.6])
+    np.testing.assert_allclose(a.get_ydata(), [2.40, np.nan], equal_nan=True)  # mean over seeds; nan kept
+    np.testing.assert_allclose(b.get_ydata(), [1.0, 1.35])
+    np.testing.assert_allclose(lines["fig4a_other"].get_xdata(), [3.0])
+
+
+def test_trajectory_npz_roundtrip_keeps_arrays_and_meta(tmp_path):
+    d = synthetic_trajectory(labels=("a", "b"))
+    plots.save_trajectory(tmp_path / "t.npz", d)
+    e = plots.load_trajectory(tmp_path / "t.npz")
+    assert e["meta"]["body_mass"] == MASS and list(e["label"]) == ["a", "b"]
+    for k in plots.TRAJ_FIELDS:
+        np.testing.assert_array_equal(e[k], d[k])
+
+
+@pytest.mark.slow
+def test_record_result_stores_trajectory_of_replayed_best(tmp_path):
+    """The real path: config.resolved.json + best_w.json -> envs.rollout.record -> trajectory.npz."""
+    res = make_result(tmp_path)
+    msgs = []
+    d = plots.record_result(res, t_sim=0.05, stride=10, progress=msgs.append)
+    e = plots.load_trajectory(res / plots.TRAJ_FILE)
+    assert list(e["label"]) == ["v3.00"] and e["qpos"].shape == (1, 10, 9) and e["grf"].shape == (1, 10, 2, 2)
+    np.testing.assert_allclose(e["t"][0], 5e-3 * np.arange(1, 11), rtol=1e-5)  # every 10th step of 0.5 ms
+    assert e["meta"]["source_hash"] == plots.source_hash(res) and e["meta"]["stride"] == 10
+    np.testing.assert_array_equal(e["qpos"], d["qpos"])
+    assert np.all(np.isfinite(e["qpos"])) and np.all(e["v_tgt"] == np.float32(3.0))
+    assert any("recording 1 rollout(s) v3.00" in m for m in msgs)
+    # the stored file is used as is (no second simulation): fig5/6 have no speed change, fig3 no cycle
+    msgs.clear()
+    assert plots.plot_result(res, figs=(3, 5, 6), record=None, progress=msgs.append) == {}
+    assert any(m.startswith("using ") for m in msgs) and not any("recording" in m for m in msgs)
