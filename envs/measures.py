@@ -43,7 +43,7 @@ V_REACH_TOL = 0.05  # m/s, |v_step - v_tgt| that counts as reached (paper Eq. (3
 D_STEADY_SCALE = (0.02, 0.1, 3.0 * math.pi / 180.0, 0.05, 0.05)
 N_STATE = len(D_STEADY_SCALE)
 D_STEADY_MIN_TD = 3  # touch-downs per leg inside the windows needed to judge steadiness
-D_STEADY_FEW = 100.0  # d_steady when too few touch-downs; also its cap (keeps Eq. 2c < 2d)
+D_STEADY_FEW = 100.0  # cap of a measured d_steady; too few touch-downs give 100..200 (keeps Eq. 2c < 2d)
 X_MIN_COT = 1e-3  # m, below this distance C_E is not defined
 COT_NO_DISTANCE = 1e3  # J/(kg m), C_E reported when the model did not move forward
 # Scenario times (float32) are compared with the step time with this slack, in units of dt, so a
@@ -167,7 +167,12 @@ class Measures:
         f = self.d_sq_sum.dtype
         enough = jnp.min(self.n_td_win, axis=-1) >= D_STEADY_MIN_TD
         rms = jnp.sqrt(self.d_sq_sum / (N_STATE * jnp.maximum(self.n_d, 1)).astype(f))
-        return jnp.where(enough, jnp.minimum(rms, D_STEADY_FEW), jnp.asarray(D_STEADY_FEW, f))
+        # Too few touch-downs: D_STEADY_FEW plus up to D_STEADY_FEW more the fewer there are, so a
+        # model that survives standing still (200) scores worse than one that starts to run (-> 100)
+        # and Eq. (2c) keeps a slope toward stepping (CHOICE, docs/measures.md).
+        have = jnp.minimum(jnp.min(self.n_td_win, axis=-1), D_STEADY_MIN_TD).astype(f)
+        few = D_STEADY_FEW * (2.0 - have / D_STEADY_MIN_TD)
+        return jnp.where(enough, jnp.minimum(rms, D_STEADY_FEW), few)
 
     @property
     def dt_reach(self) -> jnp.ndarray:

@@ -51,7 +51,8 @@ class Pose:
         q = np.zeros(9)
         q[2] = self.theta_deg * DEG
         q[3:9] = ((phi - skeleton.INNER_OFFSET) * skeleton.INNER_SIGN).reshape(-1)
-        pts = np.asarray(skeleton.points(seg, jnp.asarray(q)))
+        with jax.ensure_compile_time_eval():  # host-side even when `reset` is traced under jit
+            pts = np.asarray(skeleton.points(seg, jnp.asarray(q)))
         q[1] = self.clearance - pts[:4, 1].min()
         q[0] = -pts[:4, 0].min() + 0.5  # start with the rearmost point 0.5 m past x = 0
         qd = np.zeros(9)
@@ -180,7 +181,10 @@ def step(ec: EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario, s: EnvSta
     meas = measures.update(s.meas, info, sc, ec.dt)
     done = s.done | meas.fallen | ~info.finite
 
-    new = EnvState(phys=ps_new, ctrl=ctrl, ring_aff=ring_aff, ring_eff=ring_eff, meas=meas,
-                   phase=cinfo.swing_phase.astype(jnp.int32), t=s.t + 1, done=done)
-    frozen = s.replace(t=s.t + 1)
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, a, b), frozen, new)
+    # Freeze a fallen member: its body, controller and measures keep their values. The rings are
+    # left out of the select: they are 96 % of the state, nothing reads them once frozen, and a
+    # select over them would rewrite ~90 KB per member per step (benchmarks/NOTES.md).
+    keep = lambda old, upd: jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, a, b), old, upd)
+    return EnvState(phys=keep(s.phys, ps_new), ctrl=keep(s.ctrl, ctrl), ring_aff=ring_aff, ring_eff=ring_eff,
+                    meas=keep(s.meas, meas), phase=keep(s.phase, cinfo.swing_phase.astype(jnp.int32)),
+                    t=s.t + 1, done=done)

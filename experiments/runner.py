@@ -56,7 +56,7 @@ def build_evaluate(cfg: Config) -> tuple[Callable, int, Any]:
                           rough_start=s.rough_start) for s in specs]
     sc = jax.tree.map(lambda *x: jnp.stack(x), *made)
     ec = step.EnvConsts.build(dt=cfg.dt)
-    s0 = jax.vmap(lambda c: step.reset(ec, c))(sc)  # (C,), eager
+    s0 = jax.jit(jax.vmap(lambda c: step.reset(ec, c)))(sc)  # (C,); jitted: eager costs ~40 s on a CPU
 
     def one(w1, dc1, sc1, s01):
         w1 = w1[0] if n_seg == 1 else w1

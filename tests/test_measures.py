@@ -274,7 +274,17 @@ def test_d_steady_is_zero_for_periodic_gait_and_matches_reference_for_aperiodic_
 def test_d_steady_is_the_large_value_with_fewer_than_three_touch_downs_per_leg():
     sc = make([3.0], t_end=2.6, settle=2.0)  # 0.6 s window: at most 2 touch-downs per leg
     m = run(steady(520), sc)
-    assert float(m.d_steady) == M.D_STEADY_FEW
+    k = int(np.min(np.asarray(m.n_td_win)))
+    assert k < M.D_STEADY_MIN_TD
+    assert float(m.d_steady) == pytest.approx(M.D_STEADY_FEW * (2.0 - k / M.D_STEADY_MIN_TD))
+    assert M.D_STEADY_FEW <= float(m.d_steady) <= 2 * M.D_STEADY_FEW
+
+
+def test_d_steady_without_any_touch_down_is_worse_than_with_a_few():
+    sc = make([3.0], t_end=1.0, settle=0.5)
+    n = 200
+    standing = run(traj(n, np.zeros(n + 1), np.zeros(n + 1), contacts(n)), sc)
+    assert float(standing.d_steady) == pytest.approx(2 * M.D_STEADY_FEW)
 
 
 def test_cost_of_transport_is_guarded_when_the_model_does_not_move():
