@@ -1,6 +1,6 @@
 """`neuromech` command line: run a search, replay a result, list the configs.
 
-    neuromech run CONFIG [--resume] [--out DIR] [--generations N] [--population N]
+    neuromech run CONFIG [--resume] [--out DIR] [--generations N] [--population N] [--devices N]
     neuromech replay RESULT [--video PATH]
     neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
     neuromech list
@@ -60,6 +60,8 @@ def _search_label(cfg, i: int) -> str:
 def cmd_run(args) -> int:
     import jax
 
+    from optim import sharding
+    sharding.maybe_initialize_distributed()  # multi-host (NEUROMECH_* variables): before anything touches a device
     from experiments import runner
     from optim import checkpoint
     from optim.search import Search, evaluate_point
@@ -86,7 +88,9 @@ def cmd_run(args) -> int:
 
     problem, evaluate = runner.build(cfg)
     search = Search(problem, evaluate, population=cfg.population, sigma0=cfg.sigma0, seed=cfg.seed,
-                    algorithm=cfg.algorithm)
+                    algorithm=cfg.algorithm, devices=args.devices)
+    if search.split is not None:
+        _err(f"[{cfg.name}] {search.split.describe()}")
     state = search.init()
     g0, history, elapsed0 = 0, [], 0.0
     if args.resume and have_ck:
@@ -203,6 +207,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default results/<name>)")
     r.add_argument("--generations", type=int, help="override the config's generations")
     r.add_argument("--population", type=int, help="override the config's population")
+    r.add_argument("--devices", type=int, help="score the population on the first N devices (default: all "
+                   "visible; 1 = one device; same result on any N, docs/sharding.md)")
     r.set_defaults(func=cmd_run)
     rp = sub.add_parser("replay", help="re-evaluate a stored result and print its measures")
     rp.add_argument("result", help="a result folder (or a file in it)")

@@ -14,9 +14,10 @@ A non-finite cost becomes `costs.PENALTY` (never a crash, never NaN in the ES).
 Randomness: root = key(seed) is split into k_init and k_run; generation g uses fold_in(k_run, g),
 split into k_ask and k_tell (then one key per search). A resumed run therefore makes the same draws.
 
-Devices (`optim.sharding`, docs/sharding.md): with more than one device (all visible ones unless
-`devices=` says otherwise), the (P, C) batch handed to `evaluate` is split over a ('pop', 'sc') mesh
-and the measures are gathered back; ask, map, cost and tell run replicated. One device: unchanged.
+Devices (`optim.sharding`, docs/sharding.md): on one device a generation is one jitted function. On
+N > 1 devices (every visible one unless `devices=` says otherwise) ask and tell run on the home device
+and the candidates are scored in N blocks of the population, each block by the one-device executable
+of `evaluate_population` compiled for its device; the result is bit-identical to the one-device run.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from evosax.algorithms import CMA_ES, Sep_CMA_ES
 from flax import struct
 
 from optim import costs
-from optim import sharding as sharding_mod
+from optim import sharding
 
 ALGORITHMS = {"CMA_ES": CMA_ES, "Sep_CMA_ES": Sep_CMA_ES}
 FLOAT = jax.dtypes.canonicalize_dtype(jnp.float64)  # float32, or float64 under jax_enable_x64
@@ -109,11 +110,8 @@ def _split_cols(x, S: int, n_per: int):
     return jnp.swapaxes(x, 0, 1)
 
 
-def evaluate_population(problem: Problem, evaluate: Callable, z, layout: sharding_mod.BatchLayout | None = None):
-    """Score z (S, P, n_z): returns J (S, P) finite, branch (S, P) int32, measures (S, P, n_per).
-
-    layout (`optim.sharding.make_layout(P, C)`): run the rollout batch split over its mesh (padded to
-    `layout.padded` rows) and gather the measures; None: as it is (one device)."""
+def evaluate_population(problem: Problem, evaluate: Callable, z):
+    """Score z (S, P, n_z): returns J (S, P) finite, branch (S, P) int32, measures (S, P, n_per)."""
     S, P, n_per = z.shape[0], z.shape[1], problem.n_per
     v = problem.sc.v_tgt.reshape((S, n_per) + problem.sc.v_tgt.shape[1:])  # (S, n_per, n_seg)
     with jax.named_scope("param_map"):
@@ -122,12 +120,7 @@ def evaluate_population(problem: Problem, evaluate: Callable, z, layout: shardin
         w, dc = jax.vmap(per_pop)(problem.pmap, z, v)  # (S, P, n_per, n_seg, n), (S, P, n_per, 5)
         to_cols = lambda x: jnp.swapaxes(x, 0, 1).reshape((P, S * n_per) + x.shape[3:])
     with jax.named_scope("rollout"):
-        w, dc = to_cols(w), to_cols(dc)
-        if layout is not None:  # split (P_padded, C) over the devices; each runs its block only
-            w, dc = layout.shard_batch((layout.pad(w), layout.pad(dc)))
-        m = evaluate(w, dc)  # Measures (P, C)
-        if layout is not None:  # gather: everything after this runs replicated, as on one device
-            m = jax.tree.map(layout.unpad, layout.replicate(layout.shard_batch(m)))
+        m = evaluate(to_cols(w), to_cols(dc))  # Measures (P, C)
     m = jax.tree.map(lambda x: _split_cols(x, S, n_per), m)  # (S, P, n_per)
     with jax.named_scope("cost"):
         sc = jax.tree.map(lambda x: x.reshape((S, n_per) + x.shape[1:]), problem.sc)
@@ -146,8 +139,8 @@ class Search:
 
     population: candidates per search per generation; sigma0: initial step size in z units;
     seed: root of every key; algorithm: "CMA_ES" or "Sep_CMA_ES";
-    devices: None = every visible device, an int n = the first n of `jax.devices()` (1: no sharding),
-    or a list of devices. `layout` is the resulting `optim.sharding.BatchLayout` (None on one device).
+    devices: None = every visible device, an int n = the first n of `jax.devices()` (1 = no split),
+    or a list of devices. `split` is the resulting `optim.sharding.PopulationSplit`, None on one device.
     """
 
     def __init__(self, problem: Problem, evaluate: Callable, *, population: int, sigma0: float,
@@ -163,14 +156,14 @@ class Search:
                                         solution=jnp.zeros(problem.n_z, FLOAT))
         self.es_params = self.es.default_params.replace(std_init=jnp.asarray(sigma0, FLOAT))
         self.k_init, self.k_run = jax.random.split(jax.random.key(seed))
-        self.layout = sharding_mod.make_layout(self.population, self.problem.sc.v_tgt.shape[0], devices)
         donate = () if jax.default_backend() == "cpu" else (0,)  # CPU cannot donate
-        if self.layout is None:
-            self._generation = jax.jit(self._generation_fn, donate_argnums=donate)
-        else:  # state and log come back whole on every device
-            self._generation = jax.jit(self._generation_fn, donate_argnums=donate,
-                                       out_shardings=self.layout.replicated)
         self.n_traces = 0  # how often the generation was traced (should stay 1 per search)
+        self.split = sharding.make_split(self.population, devices)
+        if self.split is None:  # one device: the whole generation is one jitted function
+            self._generation = jax.jit(self._generation_fn, donate_argnums=donate)
+        else:  # several: ask and tell on the home device, the scoring block by block on every device
+            self._ask = jax.jit(self._ask_fn)
+            self._tell = jax.jit(self._tell_fn, donate_argnums=donate)
 
     # ------------------------------------------------------------ state
     def init(self) -> SearchState:
@@ -194,15 +187,25 @@ class Search:
 
     # ------------------------------------------------------------ one generation (jitted)
     def _generation_fn(self, state: SearchState, key):
+        z, es, k_tell = self._ask_fn(state, key)
+        J, branch, m = self._score_fn(z)
+        return self._tell_fn(state, es, z, J, branch, m, k_tell)
+
+    def _ask_fn(self, state: SearchState, key):
         self.n_traces += 1  # runs only while tracing
         S = self.problem.n_search
         k_ask, k_tell = jax.random.split(key)
         with jax.named_scope("ask"), _third_party():
             z, es = jax.vmap(self.es.ask, in_axes=(0, 0, None))(jax.random.split(k_ask, S), state.es,
                                                                  self.es_params)
-        if self.layout is not None:  # z stays whole: tell reduces over P exactly as on one device
-            z = self.layout.replicate(z)
-        J, branch, m = evaluate_population(self.problem, self.evaluate, z, self.layout)
+        return z, es, k_tell
+
+    def _score_fn(self, z):
+        """Per candidate (any block of the population gives the rows of the whole)."""
+        return evaluate_population(self.problem, self.evaluate, z)
+
+    def _tell_fn(self, state: SearchState, es, z, J, branch, m, k_tell):
+        S = self.problem.n_search
         with jax.named_scope("tell"), _third_party():
             es, _ = jax.vmap(self.es.tell, in_axes=(0, 0, 0, 0, None))(jax.random.split(k_tell, S), z,
                                                                        J, es, self.es_params)
@@ -221,10 +224,12 @@ class Search:
 
     def step(self, state: SearchState, g: int) -> tuple[SearchState, GenLog]:
         """Run generation g (0-based) from `state` (which may be donated)."""
-        if self.layout is None:
+        if self.split is None:
             return self._generation(state, self.key(g))
-        put = self.layout.put_replicated  # a no-op for a state that came out of the previous step
-        return self._generation(put(state), put(self.key(g)))
+        state = self.split.to_home(state)  # a no-op for the state the previous step returned
+        z, es, k_tell = self._ask(state, self.split.to_home(self.key(g)))
+        J, branch, m = self.split.score(self._score_fn, z)  # on every device, gathered on home
+        return self._tell(state, es, z, J, branch, m, k_tell)
 
     def run(self, state: SearchState, start: int, stop: int,
             on_generation: Callable[[int, SearchState, GenLog, float], None] | None = None) -> SearchState:

@@ -1,37 +1,46 @@
-"""Sharding of a generation's batched rollout over devices (one host or many); see docs/sharding.md.
+"""The population of a generation split over devices (one host or many); see docs/sharding.md.
 
-The rollout batch of one generation is (P, C): P candidates (the population) by C scenario columns
-(`optim.search`). It is laid out on a 2-D mesh ('pop', 'sc') over the devices, P split over 'pop'
-and C over 'sc'; each device runs the rollouts of its block and nothing else (the rollouts of
-different members never talk to each other, so no collective runs inside the time loop). Everything
-else of a generation (ask, the parameter map, the cost, tell, the best-so-far) runs replicated on
-the gathered measures, so every device holds the same search state and the per-member results do
-not depend on the device count.
+A generation's rollouts are independent per candidate, so the population axis P of the candidates
+z (S, P, n_z) is cut into equal blocks, one per device (a 1-D `Mesh` ('pop',) over the devices, the
+blocks laid out by `NamedSharding(mesh, PartitionSpec(None, 'pop'))`). Each device scores its block
+with the very same one-device executable (`jit(evaluate_population)` compiled for that device: map,
+rollout of its candidates on all C scenarios, cost), and the scores and measures are gathered onto the
+home device, where ask and tell run as on one device. Each host runs ask and tell itself on the
+same gathered values (the CMA-ES update is replicated per host).
 
-A population that the 'pop' axis does not divide is padded with copies of its last candidate
-(rollouts that are computed and dropped before the cost); `BatchLayout.padded` says how many.
+Why not one SPMD-partitioned jit of the whole generation (with_sharding_constraint / shard_map)?
+Measured on this code (4 CPU devices, the real environment, docs/sharding.md): XLA compiles a
+multi-device program through another optimisation pipeline, and its float32 rollouts differ from
+the one-device program in the last bits -- even with nothing split at all -- which the contact
+dynamics amplify (a candidate changed cost branch within 1.5 s). The one-device executable per block
+is bit-identical to the one-device run, because the rollout of a member does not depend on the batch
+it runs in.
+
+Padding: P is cut into blocks of b = ceil(P / N); one host uses ceil(P / b) devices (so the padding is
+less than one block and P < N uses P devices), several hosts use every device. Padding rows copy
+the last candidate; they are scored and dropped before the tell.
 
 Multi-host: `maybe_initialize_distributed()` calls `jax.distributed.initialize` from the
 NEUROMECH_COORDINATOR / NEUROMECH_NUM_PROCESSES / NEUROMECH_PROCESS_ID environment variables and is a
-no-op without them; afterwards `jax.devices()` lists the devices of every host and the same mesh
-code spans them.
+no-op without them; then `jax.devices()` lists every host's devices, each process scores the blocks
+of its own devices and `multihost_utils.process_allgather` gathers all blocks on every host.
 """
 from __future__ import annotations
 
-import dataclasses
-import math
+import concurrent.futures
 import os
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
 ENV_COORDINATOR = "NEUROMECH_COORDINATOR"  # host:port of process 0, or "auto" (SLURM, Open MPI, ...)
 ENV_NUM_PROCESSES = "NEUROMECH_NUM_PROCESSES"
 ENV_PROCESS_ID = "NEUROMECH_PROCESS_ID"
 ENV_LOCAL_DEVICES = "NEUROMECH_LOCAL_DEVICE_IDS"  # optional, e.g. "0,1,2,3": this process's GPUs
-POP, SC = "pop", "sc"
+POP = "pop"
 
 _initialized = False
 
@@ -74,7 +83,10 @@ def maybe_initialize_distributed(environ: Mapping[str, str] | None = None) -> bo
     if n is not None and pid is not None and not 0 <= pid < n:
         raise ValueError(f"{ENV_PROCESS_ID} = {pid} is not in [0, {ENV_NUM_PROCESSES} = {n})")
     local = env.get(ENV_LOCAL_DEVICES, "").strip()
-    local_ids = [int(x) for x in local.split(",") if x.strip()] if local else None
+    try:
+        local_ids = [int(x) for x in local.split(",") if x.strip()] if local else None
+    except ValueError:
+        raise ValueError(f"{ENV_LOCAL_DEVICES} must be comma-separated integers, got {local!r}") from None
     jax.distributed.initialize(coordinator_address=None if coord == "auto" else coord, num_processes=n,
                                process_id=pid, local_device_ids=local_ids)
     _initialized = True
@@ -86,17 +98,17 @@ def is_main_process() -> bool:
     return jax.process_index() == 0
 
 
-# ---------------------------------------------------------------- layout
+# ---------------------------------------------------------------- which devices
 def select_devices(devices: int | Sequence[Any] | None = None) -> list:
-    """None: every visible device (all hosts); an int n: the first n of `jax.devices()`; or a list."""
+    """None: every visible device (of every host); an int n: the first n of `jax.devices()`; or a list."""
     every = jax.devices()
     if devices is None:
         return list(every)
-    if isinstance(devices, (int, np.integer)):
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
         n = int(devices)
         if not 1 <= n <= len(every):
-            raise ValueError(f"devices = {n}, but {len(every)} device(s) are visible "
-                             f"({every[0].platform}); choose 1 ... {len(every)}")
+            raise ValueError(f"devices = {n}, but {len(every)} {every[0].platform} device(s) are visible; "
+                             f"choose 1 ... {len(every)}")
         if jax.process_count() > 1 and n != len(every):
             raise ValueError(f"devices = {n}: a multi-host run ({jax.process_count()} processes) uses every "
                              f"device of every host ({len(every)}); leave the device count unset")
@@ -104,115 +116,110 @@ def select_devices(devices: int | Sequence[Any] | None = None) -> list:
     devs = list(devices)
     if not devs:
         raise ValueError("devices: an empty list")
+    if jax.process_count() > 1 and len(devs) != len(every):
+        raise ValueError("a multi-host run uses every device of every host; leave devices unset")
     return devs
 
 
-def mesh_shape(population: int, n_scenarios: int, n_devices: int) -> tuple[int, int]:
-    """(n_pop, n_sc), n_pop * n_sc = n_devices, n_sc dividing n_scenarios, that needs the fewest
-    rollouts per device, ceil(P / n_pop) * (C / n_sc); ties go to the larger n_pop (the population
-    split needs no scenario constants on every device... and pads less often)."""
-    best = None
-    for n_sc in range(1, n_devices + 1):
-        if n_devices % n_sc or n_scenarios % n_sc:
-            continue
-        n_pop = n_devices // n_sc
-        work = math.ceil(population / n_pop) * (n_scenarios // n_sc)
-        if best is None or (work, -n_pop) < (best[0], -best[1]):
-            best = (work, n_pop, n_sc)
-    return best[1], best[2]
+def block_size(population: int, n_devices: int) -> int:
+    """Candidates per device, ceil(P / N)."""
+    return -(-int(population) // int(n_devices))
 
 
-@dataclasses.dataclass(frozen=True)
-class BatchLayout:
-    """Where the (P, C) rollout batch lives: the mesh, its split and the population padding."""
+class PopulationSplit:
+    """Where a generation's candidates are scored: `devices` (mesh order), `block` candidates each.
 
-    mesh: Mesh
-    population: int  # P, real candidates
-    n_scenarios: int  # C
+    population: P; devices: the devices that score a block (a mesh axis 'pop'); home: the device of
+    this process that holds the search state and runs ask and tell.
+    """
+
+    def __init__(self, population: int, devices: Sequence[Any]):
+        devices = list(devices)
+        self.population = int(population)
+        self.block = block_size(self.population, len(devices))
+        if jax.process_count() == 1:  # drop devices that would only score padding
+            devices = devices[: -(-self.population // self.block)]
+        self.devices = devices
+        self.mesh = Mesh(np.asarray(devices, dtype=object), (POP,))
+        self.sharding = NamedSharding(self.mesh, PartitionSpec(None, POP))  # (S, P_padded, ...) split on P
+        me = jax.process_index()
+        self.local = [(k, d) for k, d in enumerate(devices) if d.process_index == me]
+        if not self.local:
+            raise ValueError(f"process {me} owns none of the {len(devices)} devices of the split")
+        self.home = self.local[0][1]
+        self._compiled: dict = {}
 
     @property
     def n_devices(self) -> int:
-        return self.mesh.devices.size
-
-    @property
-    def pop_shards(self) -> int:
-        return self.mesh.shape[POP]
-
-    @property
-    def sc_shards(self) -> int:
-        return self.mesh.shape[SC]
+        return len(self.devices)
 
     @property
     def padded(self) -> int:
-        """P rounded up to a multiple of pop_shards (the rows the rollout really runs)."""
-        return -(-self.population // self.pop_shards) * self.pop_shards
+        """Rows actually scored: n_devices * block (>= population; the rest copy the last candidate)."""
+        return self.n_devices * self.block
 
-    @property
-    def batch(self) -> NamedSharding:
-        """Sharding of a (P_padded, C, ...) array."""
-        return NamedSharding(self.mesh, PartitionSpec(POP, SC))
-
-    @property
-    def replicated(self) -> NamedSharding:
-        return NamedSharding(self.mesh, PartitionSpec())
+    def compiled_on(self) -> list[int]:
+        """Ids of the devices that hold a compiled scoring executable (after the first generation)."""
+        return sorted({d.id for exes in self._compiled.values() for e in exes
+                       for d in jax.tree.leaves(e.input_shardings)[0].device_set})
 
     def describe(self) -> str:
-        pad = f", population padded {self.population} -> {self.padded}" if self.padded != self.population else ""
-        kind = self.mesh.devices.flat[0].platform
-        return (f"{self.n_devices} {kind} device(s) over {jax.process_count()} process(es): mesh pop {self.pop_shards} "
-                f"x sc {self.sc_shards}, {self.padded // self.pop_shards} x {self.n_scenarios // self.sc_shards} "
-                f"rollouts per device{pad}")
-
-    # ------------------------------------------------ inside jit
-    def pad(self, x):
-        """(P, C, ...) -> (P_padded, C, ...): the extra rows copy the last candidate."""
-        extra = self.padded - self.population
-        if extra == 0:
-            return x
-        import jax.numpy as jnp
-        return jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)], axis=0)
-
-    def unpad(self, x):
-        return x[: self.population]
-
-    def shard_batch(self, tree):
-        """Constrain every (P_padded, C, ...) leaf to the ('pop', 'sc') split."""
-        spec = lambda x: self.batch if x.ndim >= 2 else self.replicated
-        return jax.lax.with_sharding_constraint(tree, jax.tree.map(spec, tree))
-
-    def replicate(self, tree):
-        """Constrain every leaf to be whole on every device (an all-gather where it was split)."""
-        return jax.lax.with_sharding_constraint(tree, jax.tree.map(lambda _: self.replicated, tree))
+        pad = f"; {self.padded - self.population} padding row(s)" if self.padded != self.population else ""
+        return (f"population {self.population} over {self.n_devices} {self.home.platform} device(s) of "
+                f"{jax.process_count()} process(es), {self.block} candidate(s) each{pad}")
 
     # ------------------------------------------------ host side
-    def put_replicated(self, tree):
-        """Place a pytree (host values, or arrays on any device) whole on every device of the mesh.
+    def to_home(self, tree):
+        """Place a pytree on the home device (a no-op for arrays already there)."""
+        return jax.device_put(tree, SingleDeviceSharding(self.home))
 
-        Arrays already there are kept as they are. Multi-host: every process must pass the same values
-        (they do: the search is deterministic and replicated)."""
-        rep = self.replicated
+    def _executables(self, fn, z_block):
+        """One compiled `fn` per local device (compiled in parallel threads the first time)."""
+        key = (id(fn), z_block.shape, z_block.dtype)
+        if key not in self._compiled:
+            jf = jax.jit(fn)
+            lowered = [jf.lower(jax.ShapeDtypeStruct(z_block.shape, z_block.dtype, sharding=SingleDeviceSharding(d)))
+                       for _, d in self.local]
+            with concurrent.futures.ThreadPoolExecutor(len(lowered)) as ex:  # XLA compiles without the GIL
+                self._compiled[key] = list(ex.map(lambda lo: lo.compile(), lowered))
+        return self._compiled[key]
+
+    def score(self, fn: Callable, z):
+        """fn(z (S, P, n_z)) -> pytree of (S, P, ...) arrays, computed block by block on the devices.
+
+        fn must be a per-candidate function of z (so that any block of candidates gives the rows of
+        the whole): here `evaluate_population(problem, evaluate, .)`. Returns fn(z) on the home device.
+        """
+        P, b = self.population, self.block
+        z = jnp.asarray(z)
+        if z.shape[1] != P:
+            raise ValueError(f"z has {z.shape[1]} candidates, the split was made for {P}")
+        if self.padded > P:
+            z = jnp.concatenate([z, jnp.repeat(z[:, -1:], self.padded - P, axis=1)], axis=1)
+        blocks = [jax.device_put(z[:, k * b:(k + 1) * b], d) for k, d in self.local]
+        exes = self._executables(fn, blocks[0])
+        outs = [exe(zb) for exe, zb in zip(exes, blocks)]  # asynchronous: all devices run at once
+        leaves0, tree = jax.tree.flatten(outs[0])
+        per_leaf = zip(*[jax.tree.leaves(o) for o in outs])
+        gathered = [self._gather(list(parts), x0) for parts, x0 in zip(per_leaf, leaves0)]
+        return jax.tree.unflatten(tree, [x[:, :P] for x in gathered])
+
+    def _gather(self, parts, x0):
+        """Blocks (S, b, ...) of the local devices -> the whole (S, padded, ...) array on home."""
+        shape = (x0.shape[0], self.padded) + x0.shape[2:]
+        whole = jax.make_array_from_single_device_arrays(shape, self.sharding, parts)
         if jax.process_count() == 1:
-            return jax.device_put(tree, rep)
-
-        def one(x):
-            if isinstance(x, jax.Array) and x.sharding.is_equivalent_to(rep, x.ndim):
-                return x
-            if isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-                data = one(jax.random.key_data(x))
-                return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
-            local = np.asarray(x)
-            return jax.make_array_from_process_local_data(rep, local, local.shape)
-
-        return jax.tree.map(one, tree)
+            return jax.device_put(whole, SingleDeviceSharding(self.home))  # device-to-device copies
+        from jax.experimental import multihost_utils
+        return jax.device_put(multihost_utils.process_allgather(whole, tiled=True), self.home)
 
 
-def make_layout(population: int, n_scenarios: int, devices: int | Sequence[Any] | None = None) -> BatchLayout | None:
-    """The layout of a (population, n_scenarios) batch over `devices` (see `select_devices`);
-    None when that is a single device (then nothing is sharded: the plain one-device program)."""
+def make_split(population: int, devices: int | Sequence[Any] | None = None) -> PopulationSplit | None:
+    """The split of `population` candidates over `devices` (see `select_devices`); None when that is
+    one device, or when one candidate per block would leave a single device (then nothing changes:
+    the fused one-device generation)."""
     devs = select_devices(devices)
     if len(devs) == 1:
         return None
-    n_pop, n_sc = mesh_shape(population, n_scenarios, len(devs))
-    axis_types = (jax.sharding.AxisType.Auto,) * 2
-    mesh = Mesh(np.asarray(devs, dtype=object).reshape(n_pop, n_sc), (POP, SC), axis_types=axis_types)
-    return BatchLayout(mesh=mesh, population=int(population), n_scenarios=int(n_scenarios))
+    split = PopulationSplit(population, devs)
+    return None if split.n_devices == 1 else split

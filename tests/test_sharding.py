@@ -1,0 +1,204 @@
+"""The population split over devices (`optim.sharding`): a search on N devices equals the one-device
+search bit for bit, padding included, and a checkpoint moves between device counts.
+
+XLA_FLAGS must be set before JAX starts its backend, so the 4-device half runs in a subprocess
+(`--xla_force_host_platform_device_count=4`, CPU) that writes its results as JSON; this process (one
+device) runs the same searches and compares. The stand-in rollout is built like
+`experiments.runner.build_evaluate`: a `lax.scan` per member, vmapped over scenarios (closing over
+per-column constants) and over the population. The real environment is not run here (4 compiles of
+it take minutes on a 2-core CPU); docs/sharding.md says how it was checked.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from optim import checkpoint, maps, sharding
+from optim.search import Problem, Search
+
+ROOT = Path(__file__).resolve().parent.parent
+N_DEV = 4
+POP, GENS, CK_AT = 10, 5, 3  # 10 candidates: 4 devices -> blocks of 3 (2 padding rows), 3 -> 4 (2), 2 -> 5
+N = 6  # parameters of the synthetic table
+
+
+@struct.dataclass
+class FakeMeasures:
+    fallen: jax.Array
+    x_fall: jax.Array
+    t_ds: jax.Array
+    v_avg: jax.Array
+    cost_of_transport: jax.Array
+    d_steady: jax.Array
+    t_reach: jax.Array
+    n_steps: jax.Array
+
+
+@struct.dataclass
+class FakeScenario:
+    v_tgt: jax.Array
+    seg_start: jax.Array
+    win_end: jax.Array
+
+
+def space():
+    lo = np.array([-1.0, 0.0, 0.1, -2.0, 1.0, 0.5])
+    hi = np.array([1.0, 2.0, 10.0, 2.0, 3.0, 50.0])
+    log = np.array([False, False, True, False, False, True])
+    return maps.WSpace.from_arrays(lo, hi, log)
+
+
+W0 = np.array([0.0, 1.0, 1.0, 0.0, 2.0, 5.0], np.float32)
+U_STAR = np.array([0.62, 0.31, 0.55, 0.40, 0.71, 0.47], np.float32)
+
+
+def problem_and_evaluate(n_search=2, n_per=2):
+    """A w search per speed, each on n_per "terrains"; the rollout is a 60-step relaxation of a state
+    towards the unit position of w, pushed by a terrain term; C_E is its mean distance to U_STAR."""
+    ws = space()
+    C = n_search * n_per
+    v = jnp.asarray(np.repeat([2.8, 3.2], n_per)[:C, None], jnp.float32)
+    sc = FakeScenario(v_tgt=v, seg_start=jnp.zeros_like(v), win_end=jnp.full_like(v, 10.0))
+    bump = jnp.asarray(np.linspace(0.0, 0.3, C), jnp.float32)  # per-column constant, like a terrain seed
+
+    def one(w1, dc1, b):  # one member on one scenario: w1 (n_seg, N), dc1 (5,)
+        u = ws.to_unit(w1[0])
+
+        def body(x, t):
+            x = x + 0.2 * (u - x) + 0.02 * jnp.tanh(3.0 * x + b + 0.01 * t) + 0.001 * jnp.sum(dc1)
+            return x, jnp.sum((x - U_STAR) ** 2)
+
+        _, d = jax.lax.scan(body, jnp.full((N,), 0.5, jnp.float32), jnp.arange(60.0, dtype=jnp.float32))
+        return jnp.mean(d), jnp.exp(-jnp.sum(u))
+
+    per_sc = jax.vmap(one, in_axes=(0, 0, 0))
+
+    def evaluate(w, dc):  # w (P, C, n_seg, N), dc (P, C, 5) -> FakeMeasures (P, C)
+        c_e, x = jax.vmap(per_sc, in_axes=(0, 0, None))(w, dc, bump)
+        P = c_e.shape[0]
+        return FakeMeasures(fallen=jnp.zeros((P, C), bool), x_fall=x, t_ds=jnp.zeros((P, C)),
+                            v_avg=jnp.broadcast_to(v[None, :, :], (P, C, 1)), cost_of_transport=c_e,
+                            d_steady=jnp.zeros((P, C)), t_reach=jnp.zeros((P, C, 1)),
+                            n_steps=jnp.full((P, C), 20, jnp.int32))
+
+    pm = maps.stack([maps.WMap.centred(ws, W0)] * n_search)
+    return Problem(pmap=pm, sc=sc, weight=jnp.full((n_per,), 1.0 / n_per, jnp.float32), kind="w"), evaluate
+
+
+def hexes(state, logs) -> dict:
+    """Every float of the result as the hex of its bytes (exact comparison across processes)."""
+    h = lambda x: np.asarray(x).tobytes().hex()
+    leaves = {f"es.{i}": h(x) for i, x in enumerate(jax.tree.leaves(state.es))}
+    return {**leaves, "best_z": h(state.best_z), "best_J": h(state.best_J), "best_branch": h(state.best_branch),
+            "best_m": [h(x) for x in jax.tree.leaves(state.best_m)],
+            "log_best": [h(lg.best) for lg in logs], "log_mean": [h(lg.mean) for lg in logs]}
+
+
+def run(devices, start=0, stop=GENS, state=None):
+    problem, evaluate = problem_and_evaluate()
+    s = Search(problem, evaluate, population=POP, sigma0=0.2, seed=11, devices=devices)
+    logs = []
+    state = s.run(s.init() if state is None else state, start, stop, lambda g, st, lg, sec: logs.append(lg))
+    return s, state, logs
+
+
+def child(out: str) -> None:
+    """Runs in the 4-device subprocess: the search on 4, 3 and 2 devices, a checkpoint written on 4."""
+    assert len(jax.devices()) == N_DEV, jax.devices()
+    res = {"splits": {str(p): [(sp.n_devices, sp.block, sp.padded) for sp in
+                               [sharding.PopulationSplit(p, jax.devices())]][0] for p in (3, 4, 10, 12)}}
+    for d in (4, 3, 2):
+        s, state, logs = run(d)
+        res[str(d)] = {"result": hexes(state, logs), "n_devices": s.split.n_devices, "block": s.split.block,
+                       "compiled_on": s.split.compiled_on(), "n_traces": s.n_traces,
+                       "state_on": sorted(x.id for x in state.best_J.devices())}
+    s, state, _ = run(N_DEV, 0, CK_AT)
+    checkpoint.save(Path(out).parent / "ck", CK_AT, state, s.k_run, {})
+    Path(out).write_text(json.dumps(res))
+
+
+@pytest.fixture(scope="module")
+def four_devices(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sharding") / "result.json"
+    flags = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={N_DEV}").strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
+               JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]; "
+            f"import test_sharding; test_sharding.child({str(out)!r})")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-4000:]
+    return json.loads(out.read_text()), out.parent / "ck"
+
+
+@pytest.fixture(scope="module")
+def one_device():
+    s, state, logs = run(None)  # every visible device: this process has one
+    assert s.split is None
+    return hexes(state, logs)
+
+
+@pytest.mark.parametrize("n", [4, 3, 2])
+def test_search_on_n_devices_is_bit_identical_to_one_device(four_devices, one_device, n):
+    got = four_devices[0][str(n)]
+    assert got["n_devices"] == n and got["compiled_on"] == list(range(n))  # a block really ran on each
+    assert got["n_traces"] == 1 and got["state_on"] == [0]  # ask/tell traced once, state on the home device
+    for k, v in one_device.items():
+        assert got["result"][k] == v, f"{n} devices: {k} differs from the one-device run"
+
+
+def test_population_blocks_and_padding(four_devices):
+    # P -> (devices used, candidates per device, rows scored) on 4 devices
+    assert four_devices[0]["splits"] == {"3": [3, 1, 3], "4": [4, 1, 4], "10": [4, 3, 12], "12": [4, 3, 12]}
+
+
+def test_checkpoint_of_a_4_device_run_resumes_on_one_device(four_devices, one_device):
+    problem, evaluate = problem_and_evaluate()
+    s = Search(problem, evaluate, population=POP, sigma0=0.2, seed=11)
+    step, state, _ = checkpoint.restore(four_devices[1], s.init(), s.k_run)
+    assert step == CK_AT
+    _, state, logs = run(None, CK_AT, GENS, state)
+    got = hexes(state, logs)
+    for k in ("best_z", "best_J", "best_m") + tuple(k for k in got if k.startswith("es.")):
+        assert got[k] == one_device[k], k
+
+
+def test_one_device_and_bad_device_counts():
+    assert sharding.make_split(POP, None) is None and sharding.make_split(POP, 1) is None
+    with pytest.raises(ValueError, match=r"devices = 2, but 1 cpu device\(s\) are visible"):
+        sharding.select_devices(2)
+    problem, evaluate = problem_and_evaluate()
+    with pytest.raises(ValueError, match="devices = 0"):
+        Search(problem, evaluate, population=POP, sigma0=0.2, seed=0, devices=0)
+
+
+def test_distributed_initialization_is_a_no_op_without_the_variables(monkeypatch):
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(kw))
+    assert sharding.maybe_initialize_distributed({}) is False
+    assert sharding.maybe_initialize_distributed({"NEUROMECH_NUM_PROCESSES": " "}) is False
+    with pytest.raises(ValueError, match="NEUROMECH_PROCESS_ID not set"):
+        sharding.maybe_initialize_distributed({"NEUROMECH_COORDINATOR": "10.0.0.1:1234",
+                                               "NEUROMECH_NUM_PROCESSES": "2"})
+    with pytest.raises(ValueError, match=r"NEUROMECH_PROCESS_ID = 2 is not in \[0, "):
+        sharding.maybe_initialize_distributed({"NEUROMECH_COORDINATOR": "h:1", "NEUROMECH_NUM_PROCESSES": "2",
+                                               "NEUROMECH_PROCESS_ID": "2"})
+    assert calls == []
+    monkeypatch.setattr(sharding, "_initialized", False)
+    env = {"NEUROMECH_COORDINATOR": "h0:1234", "NEUROMECH_NUM_PROCESSES": "2", "NEUROMECH_PROCESS_ID": "1",
+           "NEUROMECH_LOCAL_DEVICE_IDS": "0,1"}
+    assert sharding.maybe_initialize_distributed(env) is True
+    assert sharding.maybe_initialize_distributed(env) is True  # once only
+    assert calls == [dict(coordinator_address="h0:1234", num_processes=2, process_id=1, local_device_ids=[0, 1])]
+    monkeypatch.setattr(sharding, "_initialized", False)
+    assert sharding.maybe_initialize_distributed({"NEUROMECH_COORDINATOR": "auto"}) is True
+    assert calls[-1] == dict(coordinator_address=None, num_processes=None, process_id=None, local_device_ids=None)
