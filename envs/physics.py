@@ -14,8 +14,11 @@ import jax.numpy as jnp
 from flax import struct
 from mujoco import mjx
 
-from neuromech import contact, limits, muscles, skeleton
+from neuromech import contact, limits, muscles, planar, skeleton
 from neuromech.body import Body, DEFAULT, Segments
+
+
+BACKENDS = ("mjx", "planar")  # MJX, or the planar Lagrangian of `neuromech.planar` (same model)
 
 
 @struct.dataclass
@@ -28,16 +31,19 @@ class PhysConsts:
     seg: Segments = struct.field(pytree_node=False)
     dt: float = struct.field(pytree_node=False)
     weight: float = struct.field(pytree_node=False)  # N, body weight
+    backend: str = struct.field(pytree_node=False, default="mjx")  # skeleton dynamics: "mjx" | "planar"
 
     @staticmethod
-    def build(body: Body = DEFAULT, dt: float = 5e-4, dtype=jnp.float32) -> "PhysConsts":
+    def build(body: Body = DEFAULT, dt: float = 5e-4, dtype=jnp.float32, backend: str = "mjx") -> "PhysConsts":
         if not 0.0 < dt <= 1e-3:
             raise ValueError(f"dt = {dt} s is outside (0, 1e-3] s: the contact and muscle laws need dt <= 1 ms")
+        if backend not in BACKENDS:
+            raise ValueError(f"skeleton backend {backend!r} is not one of {BACKENDS}")
         m = skeleton.mjx_model(body, dt)
         return PhysConsts(model=m, data0=mjx.make_data(m), mtu=muscles.MtuConsts.from_body(body, dtype),
                           contact=contact.ContactConsts.from_body(body.contact),
                           limits=limits.LimitConsts.from_body(body.limits, dtype),
-                          seg=body.seg, dt=float(dt), weight=float(body.seg.weight))
+                          seg=body.seg, dt=float(dt), weight=float(body.seg.weight), backend=backend)
 
 
 @struct.dataclass
@@ -107,7 +113,11 @@ def actuate(pc: PhysConsts, ps: PhysState, sd: Sensed, pullback: Callable, stim:
     qfrc = skeleton.inner_to_qfrc(tau) + pullback(f_pts)
     with jax.named_scope("skeleton"):
         damping = _damping_matrix(pc, ps.qpos, sd.grf_damp, b_lim)
-        qpos, qvel = skeleton.advance(pc.model, pc.data0, ps.qpos, ps.qvel, qfrc, damping, pc.dt)
+        if pc.backend == "mjx":
+            mass, bias = skeleton.mass_and_bias(pc.model, pc.data0, ps.qpos, ps.qvel)
+        else:
+            mass, bias = planar.mass_and_bias(pc.seg, ps.qpos, ps.qvel)
+        qpos, qvel = skeleton.integrate(ps.qpos, ps.qvel, mass, bias, qfrc, damping, pc.dt)
     return PhysState(qpos=qpos, qvel=qvel, mus=mus, con=sd.con), mo
 
 

@@ -4,6 +4,7 @@
     neuromech replay RESULT [--video PATH]
     neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
     neuromech list
+    neuromech robustness RESULT | speedmap RESULT | accel RESULT...   (docs/beyond.md)
 
 CONFIG is a name (`smoke`) or a TOML path. Outputs go to results/<name>/ (or --out): the best
 parameters (see `experiments.runner`), best_measures.json, history.csv, config.resolved.json and
@@ -225,6 +226,8 @@ def parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=cmd_plot)
     ls = sub.add_parser("list", help="the packaged configs with a one-line description")
     ls.set_defaults(func=cmd_list)
+    from experiments import robustness  # beyond the paper: robustness, speedmap, accel (docs/beyond.md)
+    robustness.add_commands(sub)
     return p
 
 

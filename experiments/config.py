@@ -126,6 +126,26 @@ class DcConfig(_Model):
         return v
 
 
+class Push(_Model):
+    """An external horizontal push on the trunk (HAT CoM; `envs.scenario.push_force`): `force` N
+    (forward +, backward -), from `start` s for `duration` s. Table I "ext push" (docs/beyond.md)."""
+
+    force: float = Field(ge=-1000.0, le=1000.0)  # N; 1000 N is 1.3 g on the 80 kg body
+    start: float = Field(ge=0.0, le=600.0)  # s
+    duration: float = Field(gt=0.0, le=10.0)  # s
+
+    @pydantic.field_validator("force")
+    @classmethod
+    def _nonzero(cls, v):
+        if v == 0.0:
+            raise ValueError("a push of 0 N does nothing; leave [push] out instead")
+        return v
+
+    @property
+    def end(self) -> float:
+        return self.start + self.duration
+
+
 @dataclasses.dataclass(frozen=True)
 class ScenarioSpec:
     """One rollout's scenario (host side; `experiments.runner` builds it with envs.scenario.make)."""
@@ -137,6 +157,9 @@ class ScenarioSpec:
     settle: float  # s
     rough_seed: int | None
     rough_start: float  # m
+    push_f: tuple[float, ...] = ()  # N per push window (n_seg entries, zero-padded), () = no push
+    push_start: tuple[float, ...] = ()  # s
+    push_end: tuple[float, ...] = ()  # s
 
 
 class Config(_Model):
@@ -151,6 +174,9 @@ class Config(_Model):
     sigma0: float = Field(0.05, gt=0.0, le=10.0)  # z units (w, K: fraction of range; dc: DC_SCALE)
     seed: int = Field(0, ge=0, lt=2**31)
     dt: float = Field(5e-4, gt=0.0, le=1e-3)  # s
+    # skeleton dynamics: MJX, or the planar Lagrangian of neuromech/planar.py (the same model to
+    # 1e-13; fewer kernels per step, see benchmarks/NOTES.md)
+    backend: Literal["mjx", "planar"] = "mjx"
     t_sim: float = Field(10.0, gt=0.0, le=600.0)  # s
     settle: float = Field(4.0, ge=0.0, le=600.0)  # s, v_avg window starts this long after a segment starts
     v_tgt: tuple[Speed, ...] | None = Field(None, min_length=1, max_length=1024)  # w searches
@@ -160,6 +186,9 @@ class Config(_Model):
     terrain: Terrain = Terrain()
     init: Init = Init()
     dc: DcConfig | None = None
+    # [push] (one) or [[push]] (several), in every rollout. None (not ()) when absent, so the resolved
+    # config of a run made before pushes existed still equals a fresh one (--resume compares them).
+    push: tuple[Push, ...] | None = Field(None, max_length=64)
     checkpoint_every: int = Field(10, ge=1, le=100_000)  # generations
     keep_checkpoints: int = Field(3, ge=1, le=1000)
     d_steady_max: float = Field(0.5, gt=0.0, le=100.0)  # 1, the unit of Measures.d_steady
@@ -167,8 +196,23 @@ class Config(_Model):
     t_ds_max: float = Field(0.0, ge=0.0, le=10.0)  # s
     v_tol: float = Field(0.05, gt=0.0, le=1.0)  # m/s, Eq. (3) success
 
+    @pydantic.field_validator("push", mode="before")
+    @classmethod
+    def _one_push(cls, v):
+        if isinstance(v, dict):  # [push] is one table, [[push]] a list of them
+            return [v]
+        return None if isinstance(v, (list, tuple)) and not v else v  # no pushes: None, as when absent
+
     @pydantic.model_validator(mode="after")
     def _consistent(self):
+        n_seg = len(self.schedule[0].v_tgt) if self.schedule else 1
+        pushes = self.push or ()
+        if len(pushes) > n_seg:
+            raise ValueError(f"push: at most one push per target segment ({n_seg} here; envs.scenario keeps "
+                             f"n_seg push windows), got {len(pushes)}")
+        for i, p in enumerate(pushes):
+            if p.end > self.t_sim:
+                raise ValueError(f"push.{i}: ends at start + duration = {p.end} s, after t_sim = {self.t_sim} s")
         n = self.t_sim / self.dt
         if abs(n - round(n)) > 1e-6 * max(1.0, n):
             raise ValueError(f"t_sim ({self.t_sim} s) must be a whole number of dt ({self.dt} s) steps")
@@ -224,15 +268,25 @@ class Config(_Model):
     def _seeds(self) -> tuple[int | None, ...]:
         return self.terrain.seeds if self.terrain.kind == "rough" else (None,)
 
+    def push_arrays(self, n_seg: int) -> dict[str, tuple[float, ...]]:
+        """push_f, push_start, push_end (n_seg entries, zero-padded) for `envs.scenario.make`; {} if none."""
+        if not self.push:
+            return {}
+        pad = lambda xs: tuple(float(x) for x in xs) + (0.0,) * (n_seg - len(xs))
+        return {"push_f": pad([p.force for p in self.push]), "push_start": pad([p.start for p in self.push]),
+                "push_end": pad([p.end for p in self.push])}
+
     def scenario_specs(self) -> tuple[tuple[ScenarioSpec, ...], ...]:
         """(n_search, n_per) scenarios; each search scores its candidates on its n_per scenarios."""
         seeds, t = self._seeds(), self.terrain
         tag = lambda s: "" if s is None else f"_seed{s}"
         if self.search == "w":
             return tuple(tuple(ScenarioSpec(f"v{v:.2f}{tag(s)}", (v,), (0.0,), self.t_sim, self.settle, s,
-                                            t.rough_start) for s in seeds) for v in self.speeds)
+                                            t.rough_start, **self.push_arrays(1)) for s in seeds)
+                         for v in self.speeds)
+        pa = self.push_arrays(len(self.schedule[0].v_tgt))
         return (tuple(ScenarioSpec(f"{sch.label}{tag(s)}", tuple(sch.v_tgt), (0.0,) + tuple(sch.t_switch),
-                                   self.t_sim, self.settle, s, t.rough_start)
+                                   self.t_sim, self.settle, s, t.rough_start, **pa)
                       for sch in self.schedule for s in seeds),)
 
     def cost_weights(self) -> tuple[float, ...]:

@@ -178,7 +178,7 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
     n_seg = sc.v_tgt.shape[-1]
     if n_seg == 1:
         w = w[:, 0]  # one w (64,) per rollout, as runner.build_evaluate
-    ec = step.EnvConsts.build(dt=cfg.dt)
+    ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend)
     # not jitted as a whole: envs.step.reset builds the pose with NumPy (untraceable); the scans compile
     f = jax.vmap(lambda w1, dc1, sc1: rollout.record(ec, w1, dc1, sc1, n_steps, stride))
     t0 = time.perf_counter()

@@ -30,6 +30,15 @@ MEASURE_FIELDS = ("fallen", "x_fall", "t_ds", "t_flight", "v_avg", "cost_of_tran
 
 
 # ---------------------------------------------------------------- the environment (envs)
+def make_scenario(spec):
+    """`envs.scenario.make` of one `ScenarioSpec`, its push windows included (none: no push)."""
+    from envs import scenario
+    return scenario.make(spec.v_tgt, spec.seg_start, t_end=spec.t_end, settle=spec.settle,
+                         rough_seed=spec.rough_seed, rough_start=spec.rough_start,
+                         push_f=spec.push_f or None, push_start=spec.push_start or None,
+                         push_end=spec.push_end or None)
+
+
 def build_evaluate(cfg: Config) -> tuple[Callable, int, Any]:
     """(evaluate_fn, n_scenarios, scenarios) for `cfg`.
 
@@ -52,10 +61,9 @@ def build_evaluate(cfg: Config) -> tuple[Callable, int, Any]:
             f"{cfg.name}: its scenarios have {n_seg} target-speed segments, and w changes with v_tgt "
             "(K policy), but envs.step.step takes one w (64,) per rollout. envs.step must accept w "
             "(n_seg, 64), use w[active segment], and set SEGMENT_W = True")
-    made = [scenario.make(s.v_tgt, s.seg_start, t_end=s.t_end, settle=s.settle, rough_seed=s.rough_seed,
-                          rough_start=s.rough_start) for s in specs]
+    made = [make_scenario(s) for s in specs]
     sc = jax.tree.map(lambda *x: jnp.stack(x), *made)
-    ec = step.EnvConsts.build(dt=cfg.dt)
+    ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend)
     s0 = jax.jit(jax.vmap(lambda c: step.reset(ec, c)))(sc)  # (C,); jitted: eager costs ~40 s on a CPU
 
     def one(w1, dc1, sc1, s01):

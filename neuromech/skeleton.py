@@ -161,11 +161,21 @@ def advance(m: mjx.Model, d0: mjx.Data, qpos: jnp.ndarray, qvel: jnp.ndarray, qf
     (tests/test_skeleton.py). Implicit damping is what keeps the contact and joint-limit laws, whose
     damping grows with penetration (c/w_max ~ 1e3 N m s/rad per rad), stable at dt = 0.5 ms.
     """
+    mass, bias = mass_and_bias(m, d0, qpos, qvel)
+    return integrate(qpos, qvel, mass, bias, qfrc, damping, dt)
+
+
+def mass_and_bias(m: mjx.Model, d0: mjx.Data, qpos: jnp.ndarray, qvel: jnp.ndarray):
+    """MJX's mass matrix (9, 9) and bias forces (9,) at (qpos, qvel)."""
     d = d0.replace(qpos=qpos, qvel=qvel)
     d = mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
-    mass = mjx.full_m(m, d)
+    return mjx.full_m(m, d), d.qfrc_bias
+
+
+def integrate(qpos, qvel, mass, bias, qfrc, damping, dt: float):
+    """Semi-implicit Euler with implicit damping: (M + dt D) dv = dt (qfrc - bias); q' = q + dt v'."""
     lhs = mass + dt * damping
-    dv = dt * jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(lhs), qfrc - d.qfrc_bias)
+    dv = dt * jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(lhs), qfrc - bias)
     qvel_new = qvel + dv
     return qpos + dt * qvel_new, qvel_new

@@ -175,7 +175,7 @@ class PopulationSplit:
 
     def _executables(self, fn, z_block):
         """One compiled `fn` per local device (compiled in parallel threads the first time)."""
-        key = (id(fn), z_block.shape, z_block.dtype)
+        key = (fn, z_block.shape, z_block.dtype)  # fn hashable (a bound method compares by object and function)
         if key not in self._compiled:
             jf = jax.jit(fn)
             lowered = [jf.lower(jax.ShapeDtypeStruct(z_block.shape, z_block.dtype, sharding=SingleDeviceSharding(d)))

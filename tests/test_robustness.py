@@ -1,0 +1,181 @@
+"""Robustness, the push configs of Table I's "ext push" column and the acceleration read-out
+(experiments/robustness.py, the [push] config section). Stand-in rollouts, plus one tiny real-env run."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from experiments import config, robustness, runner
+from experiments.config import ConfigError
+from optim import costs
+
+
+# ---------------------------------------------------------------- push configs
+def test_push_configs_validate_and_their_push_reaches_the_scenario():
+    from envs import scenario
+    for name, f in (("push_acc", 80.0), ("push_dec", -80.0)):
+        cfg = config.load(name)
+        assert cfg.search == "K" and cfg.generations == 0 and cfg.init.K.endswith("results/K_search/best_K.json")
+        (spec,), = cfg.scenario_specs()
+        assert (spec.push_f, spec.push_start, spec.push_end) == ((f, 0.0), (12.0, 0.0), (13.5, 0.0))
+        sc = runner.make_scenario(spec)
+        np.testing.assert_allclose(np.asarray(sc.push_f), [f, 0.0])
+        np.testing.assert_allclose(np.asarray(sc.push_end), [13.5, 0.0])
+        force = lambda t: float(scenario.push_force(sc, jnp.asarray(t)))
+        assert (force(11.9), force(12.0), force(13.4), force(13.5), force(20.0)) == (0.0, f, f, 0.0, 0.0)
+    (spec,), = config.load("K_search").scenario_specs()[0][:1],  # no [push]: no push window
+    assert spec.push_f == () and float(jnp.sum(jnp.abs(runner.make_scenario(spec).push_f))) == 0.0
+
+
+@pytest.mark.parametrize("old,new,key,msg", [
+    ("force = 80.0", "force = 5000.0", "push.0.force", "less than or equal to 1000"),
+    ("duration = 1.5", "duration = 0.0", "push.0.duration", "greater than 0"),
+    ("duration = 1.5", "duration = 11.0", "push.0.duration", "less than or equal to 10"),
+    ("start = 12.0", "start = -1.0", "push.0.start", "greater than or equal to 0"),
+    ("start = 12.0", "start = 29.0", "", "push.0: ends at start + duration = 30.5 s, after t_sim"),
+    ("force = 80.0", "forse = 80.0", "push.0.forse", "allowed keys here: duration, force, start"),
+])
+def test_bad_push_values_name_the_file_and_the_key(tmp_path, old, new, key, msg):
+    text = (config.CONFIG_DIR / "push_acc.toml").read_text()
+    p = tmp_path / "bad_push.toml"
+    p.write_text(text.replace(old, new))
+    with pytest.raises(ConfigError) as e:
+        config.load(p)
+    assert str(p) in str(e.value)
+    probs = dict(e.value.problems)
+    assert key in probs and msg in probs[key], probs
+
+
+def test_push_list_is_per_segment_and_a_config_without_push_dumps_none():
+    d = config.load("push_acc").model_dump(mode="json")
+    d["push"] = [{"force": 50.0, "start": 5.0, "duration": 1.0}, {"force": -30.0, "start": 14.0, "duration": 2.0}]
+    cfg = config.validate(d, "<test>")
+    (spec,), = cfg.scenario_specs()
+    assert (spec.push_f, spec.push_start, spec.push_end) == ((50.0, -30.0), (5.0, 14.0), (6.0, 16.0))
+    d["push"] = d["push"] + [d["push"][0]]
+    with pytest.raises(ConfigError, match="at most one push per target segment"):
+        config.validate(d, "<test>")
+    assert json.loads(config.load("smoke").model_dump_json())["push"] is None  # resolved configs of old runs match
+
+
+# ---------------------------------------------------------------- conditions and summaries
+def test_halving_dt_doubles_n_steps():
+    flat, = robustness.default_conditions(dt=5e-4, t_sim=10.0, names=["flat"])
+    half = flat.halved()
+    assert (flat.n_steps, half.n_steps, half.dt) == (20000, 40000, 2.5e-4)
+    un, fl, hd = robustness.default_conditions()
+    assert (un.terrain, un.seeds, un.n_runs) == ("rough", tuple(range(1000, 1010)), 10)
+    assert (hd.name, hd.terrain, hd.n_steps) == ("half_dt", "flat", 2 * fl.n_steps)
+    with pytest.raises(ValueError, match="unknown conditions"):
+        robustness.default_conditions(names=["icy"])
+
+
+def test_summary_counts_running_fractions_and_speed_errors():
+    S, R, F = costs.STEADY, costs.SUCCESS, costs.FALL
+    rows = robustness.summarise([3.0, 3.9], branch=[[S, R, F, S], [F, F, F, F]],
+                                v_avg=[[3.02, 2.90, 0.0, 3.04], [0.0, 0.0, 0.0, 0.0]], v_tol=0.05)
+    a, b = rows
+    assert (a["n_runs"], a["n_running"], a["frac_running"], a["n_on_speed"]) == (4, 3, 0.75, 2)
+    assert a["err_mean"] == pytest.approx((0.02 - 0.10 + 0.04) / 3)
+    assert a["err_abs_mean"] == pytest.approx(0.16 / 3) and a["err_abs_max"] == pytest.approx(0.10)
+    assert a["branches"]["fall"] == 1 and a["branches"]["steady"] == 2 and a["branches"]["success"] == 1
+    assert (b["frac_running"], b["err_mean"], b["err_abs_max"]) == (0.0, None, None)
+
+
+@struct.dataclass
+class FakeMeasures:
+    fallen: jax.Array
+    x_fall: jax.Array
+    t_ds: jax.Array
+    v_avg: jax.Array
+    cost_of_transport: jax.Array
+    d_steady: jax.Array
+    n_steps: jax.Array
+
+
+def stand_in_rollouts(seen: list):
+    """Stand-in: v_avg = v_tgt + 0.01 (seed 0) / + 0.03 (others); run 0 falls at v_tgt > 3.5 on rough
+    ground; at dt < 5e-4 everything runs 0.1 m/s slow."""
+
+    def rollouts(cond, speeds):
+        seen.append(cond)
+
+        def run(w, dc):
+            v = jnp.asarray(speeds, jnp.float32)[:, None]
+            n = cond.n_runs
+            off = jnp.where(jnp.arange(n)[None, :] == 0, 0.01, 0.03) - (0.1 if cond.dt < 5e-4 else 0.0)
+            fell = (jnp.arange(n)[None, :] == 0) & (v > 3.5) & (cond.terrain == "rough")
+            z = jnp.zeros((v.shape[0], n))
+            return FakeMeasures(fallen=fell, x_fall=z + 20.0, t_ds=z, v_avg=(v + off)[..., None],
+                                cost_of_transport=z + 3.0, d_steady=z + 0.1, n_steps=jnp.full(z.shape, 30, jnp.int32))
+        return run
+
+    return rollouts
+
+
+def write_w_result(folder: Path, terrain: dict | None = None) -> Path:
+    from neuromech import wparams
+    folder.mkdir(parents=True)
+    data = {"name": "w1", "search": "w", "v_tgt": [3.0], "t_sim": 1.0, "settle": 0.5, "generations": 0}
+    if terrain:
+        data["terrain"] = terrain
+    (folder / "config.resolved.json").write_text(config.validate(data, "<t>").model_dump_json())
+    wparams.save(folder / "best_w.json", wparams.defaults())
+    return folder
+
+
+def test_robustness_of_a_stand_in_gives_fractions_and_errors_and_writes_json_and_markdown(tmp_path):
+    res = write_w_result(tmp_path / "w1")
+    seen = []
+    report, files = robustness.run_result(res, speeds=[3.0, 3.9], seeds=[1000, 1001, 1002],
+                                          rollouts=stand_in_rollouts(seen))
+    assert [c.name for c in seen] == ["unseen_rough", "flat", "half_dt"] and seen[2].dt == 2.5e-4
+    rough, flat, half = report["conditions"]
+    r30, r39 = rough["per_speed"]
+    assert (r30["n_running"], r39["n_running"], r39["n_runs"]) == (3, 2, 3)  # run 0 falls at 3.9
+    assert r30["err_mean"] == pytest.approx((0.01 + 0.03 + 0.03) / 3, abs=1e-6)
+    assert r39["err_abs_max"] == pytest.approx(0.03, abs=1e-6)
+    assert rough["frac_running"] == pytest.approx(5 / 6)
+    assert flat["per_speed"][0]["err_mean"] == pytest.approx(0.01, abs=1e-6) and flat["frac_on_speed"] == 1.0
+    assert half["n_steps"] == 2 * flat["n_steps"] and half["frac_on_speed"] == 0.0  # 0.09 m/s slow
+    assert half["frac_running"] == 1.0
+    assert files == [res / "robustness.json", res / "robustness.md"]
+    assert json.loads((res / "robustness.json").read_text())["conditions"][0]["per_speed"][1]["n_running"] == 2
+    md = (res / "robustness.md").read_text()
+    assert "## unseen_rough" in md and "| 3.90 | 2/3 (67%) |" in md
+    # the seeds a search used are refused
+    used = write_w_result(tmp_path / "w2", terrain={"kind": "rough", "seeds": [1001]})
+    with pytest.raises(ValueError, match=r"seeds \[1001\] were used by the search"):
+        robustness.run_result(used, seeds=[1000, 1001], rollouts=stand_in_rollouts([]))
+
+
+def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_path, capsys):
+    from experiments import cli
+    res = tmp_path / "push_acc"
+    res.mkdir()
+    (res / "config.resolved.json").write_text(config.load("push_acc").model_dump_json())
+    (res / "best_measures.json").write_text(json.dumps({"searches": [{"best_J": -998.5, "branch": "success",
+        "scenarios": {"acc_seed0": {"t_reach": [0.0, 13.5], "v_avg": [2.41, 3.88], "fallen": False}}}]}))
+    row, = robustness.speed_change_rows(res)
+    assert row["dt_reach"] == pytest.approx(1.5) and row["a_tgt"] == pytest.approx(1.0)
+    assert row["a_meas"] == pytest.approx((3.88 - 2.41) / 1.5) and row["push"][0]["force"] == 80.0
+    assert cli.main(["accel", str(res)]) == 0
+    out = capsys.readouterr().out
+    assert "| push_acc | acc_seed0 | 2.4 → 3.9 | +80 N 12–13.5 s | 1.50 | +1.00 |" in out
+
+
+# ---------------------------------------------------------------- the real environment, once, tiny
+def test_real_env_robustness_of_a_w_result_runs_end_to_end(tmp_path):
+    res = write_w_result(tmp_path / "w_real")
+    cond = robustness.Condition("flat", "flat ground", 5e-4, 0.02, 0.01, "flat", (0,))
+    report, _ = robustness.run_result(res, conditions=[cond], log=None)
+    (c,) = report["conditions"]
+    (r,) = c["per_speed"]
+    assert (c["n_steps"], r["v_tgt"], r["n_runs"]) == (40, 3.0, 1)
+    assert r["n_running"] == 0 and r["branches"]["non_steady"] == 1  # 20 ms: no steps yet, upright
