@@ -69,6 +69,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--unroll", type=_ints, default=[1], help="scan unroll, or a comma list to sweep (default 1)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per row, median reported (default 5; quick 3)")
     p.add_argument("--dt", type=float, default=5e-4)
+    p.add_argument("--backend", choices=("mjx", "planar"), default="mjx", help="skeleton dynamics backend")
     p.add_argument("--out", type=str, default=None, help="write all results as JSON here")
     p.add_argument("--label", type=str, default="", help="free text stored with the results")
     p.add_argument("--platform", type=str, default=None,
@@ -284,7 +285,7 @@ def _mem_analysis(compiled) -> dict | None:
 class Env:
     """EnvConsts, a scenario, the reset state and per-member inputs (built once)."""
 
-    def __init__(self, dt: float):
+    def __init__(self, dt: float, backend: str = "mjx"):
         import jax.numpy as jnp
         import numpy as np
         from envs import scenario, step as st
@@ -293,7 +294,7 @@ class Env:
         import jax
 
         self.dt = dt
-        self.ec = st.EnvConsts.build(dt=dt)
+        self.ec = st.EnvConsts.build(dt=dt, backend=backend)
         # t_end past any timed run: the averaging windows stay open, so measures keep accumulating
         self.sc = scenario.make([3.0], t_end=1000.0)
         # `st.reset` run eagerly dispatches op by op (a 60-step bisection among them): ~40 s on a
@@ -824,7 +825,7 @@ def main(argv=None) -> int:
             pathlib.Path(args.out).write_text(json.dumps(res, indent=1, default=_json_default))
 
     common = {k: res["meta"][k] for k in ("device_kind", "backend", "jax", "mujoco", "date", "command", "label")}
-    env = Env(args.dt)
+    env = Env(args.dt, args.backend)
     res["state_bytes"] = env.state_bytes()
     res["state_breakdown"] = env.state_breakdown()
 

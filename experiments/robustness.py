@@ -52,6 +52,7 @@ class Condition:
     terrain: str  # "flat" or "rough"
     seeds: tuple[int, ...]
     rough_start: float = 10.0  # m
+    backend: str | None = None  # physics backend of the config (None: its default); run_result: the result's
 
     @property
     def n_steps(self) -> int:
@@ -71,13 +72,13 @@ class Condition:
 
 def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = SETTLE,
                        seeds: Sequence[int] = DEFAULT_SEEDS, rough_start: float = 10.0,
-                       names: Sequence[str] = CONDITIONS) -> tuple[Condition, ...]:
+                       names: Sequence[str] = CONDITIONS, backend: str | None = None) -> tuple[Condition, ...]:
     """unseen_rough (rough courses of `seeds`), flat, half_dt (flat at dt / 2); in `names` order."""
     s = tuple(int(x) for x in seeds)
-    flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start)
+    flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start, backend)
     lo, hi = (min(s), max(s)) if s else (0, 0)
     allc = {"unseen_rough": Condition("unseen_rough", f"rough, unseen seeds {lo}..{hi}", dt, t_sim, settle, "rough",
-                                      s, rough_start),
+                                      s, rough_start, backend),
             "flat": flat, "half_dt": flat.halved()}
     bad = [n for n in names if n not in allc]
     if bad:
@@ -145,7 +146,7 @@ def env_rollouts(cond: Condition, speeds: Sequence[float]):
     from optim import speedmap
     run, _ = speedmap.constant_speed_rollouts(speeds, dt=cond.dt, t_sim=cond.t_sim, settle=cond.settle,
                                               terrain=cond.terrain, seeds=cond.seeds, rough_start=cond.rough_start,
-                                              name=f"robust_{cond.name}")
+                                              name=f"robust_{cond.name}", backend=cond.backend)
     return run
 
 
@@ -159,7 +160,7 @@ def markdown(report: dict) -> str:
     head = [f"# Robustness of `{p['result']}`", "",
             f"Policy: {p['kind']} result" + (" with its speed map (w = K(f(v_tgt)))" if p["speedmap"] else "")
             + (", Δc " + ", ".join(f"{k} {v:g}" for k, v in p["dc"].items() if v) if any(p["dc"].values()) else ""),
-            f"Running = Eq. (2) branch success or steady (d_steady ≤ {report['thresholds']['d_steady_max']}, "
+            "", f"Running = Eq. (2) branch success or steady (d_steady ≤ {report['thresholds']['d_steady_max']}, "
             f"≥ {report['thresholds']['min_steps']} steps, no double stance, not fallen); on speed = running and "
             f"|v_avg − v_tgt| < {report['thresholds']['v_tol']} m/s; Δv = v_avg − v_tgt of the running runs.", ""]
     lines = list(head)
@@ -189,7 +190,8 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
     fp = sm.load_policy(result, speedmap=speedmap, dc=dc, use_dc=use_dc)
     cfg = fp.cfg
     if conditions is None:
-        conditions = default_conditions(cfg.dt, t_sim, settle, seeds, cfg.terrain.rough_start, condition_names)
+        conditions = default_conditions(cfg.dt, t_sim, settle, seeds, cfg.terrain.rough_start, condition_names,
+                                        getattr(cfg, "backend", None))
     used = set(cfg.terrain.seeds) if cfg.terrain.kind == "rough" else set()
     for c in conditions:
         if c.terrain == "rough" and used & set(c.seeds):
@@ -304,12 +306,14 @@ def cmd_speedmap(args) -> int:
     cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, log=_say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol,
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
-    sm.save(out / "speedmap.json", cal.smap, meta)
+    # only a converged map becomes RESULT/speedmap.json, which robustness picks up by default
+    path = out / ("speedmap.json" if cal.converged else "speedmap_unconverged.json")
+    sm.save(path, cal.smap, meta)
     checkpoint.write_json(out / "speedmap_calibration.json", cal.as_dict())
     _say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
-         f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {out / 'speedmap.json'}")
+         f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {path}")
     if args.refine_generations:
-        meta = sm.refine(res, out / "refined", speedmap=out / "speedmap.json", generations=args.refine_generations,
+        meta = sm.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
                          population=args.refine_population, log=_say)
         _say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")
     return 0 if cal.converged else 1

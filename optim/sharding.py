@@ -215,9 +215,8 @@ class PopulationSplit:
 
 
 def make_split(population: int, devices: int | Sequence[Any] | None = None) -> PopulationSplit | None:
-    """The split of `population` candidates over `devices` (see `select_devices`); None when that is
-    one device, or when one candidate per block would leave a single device (then nothing changes:
-    the fused one-device generation)."""
+    """The split of `population` candidates over `devices` (see `select_devices`); None for one
+    device (then nothing changes: the generation stays one jitted function)."""
     devs = select_devices(devices)
     if len(devs) == 1:
         return None

@@ -397,12 +397,13 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
 # ---------------------------------------------------------------- the real environment
 def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim: float = 10.0,
                             settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
-                            rough_start: float = 10.0, name: str = "speeds"):
+                            rough_start: float = 10.0, name: str = "speeds", backend: str | None = None):
     """(run, cfg): run(w (S, 64), dc (S, 5)) -> Measures (S, n_seeds), jitted, compiled once.
 
     One constant-target rollout per target speed and terrain seed (`experiments.runner.build_evaluate`
     of a one-segment config with these targets); scenario S has v_tgt = targets[S] (what Δc and the
-    measures compare with); the w rows are the caller's (e.g. the K policy at f(v)).
+    measures compare with); the w rows are the caller's (e.g. the K policy at f(v)). backend: the
+    config's physics backend (None: the config default; pass the result's own).
     """
     from experiments import config as config_mod
     from experiments import runner
@@ -410,6 +411,8 @@ def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim
     data = {"name": name, "search": "w", "generations": 0, "v_tgt": [float(v) for v in targets], "dt": dt,
             "t_sim": t_sim, "settle": settle,
             "terrain": {"kind": terrain, "seeds": [int(s) for s in seeds], "rough_start": rough_start}}
+    if backend is not None:
+        data["backend"] = backend
     cfg = config_mod.validate(data, f"<{name}>")
     ev, C, _ = runner.build_evaluate(cfg)
     S = len(cfg.speeds)
@@ -454,7 +457,8 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
     th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
                           v_tol=cfg.v_tol)
     run, _ = constant_speed_rollouts(targets, dt=cfg.dt, t_sim=t_sim, settle=settle, terrain=terrain, seeds=seeds,
-                                     rough_start=cfg.terrain.rough_start, name="speedmap")
+                                     rough_start=cfg.terrain.rough_start, name="speedmap",
+                                     backend=getattr(cfg, "backend", None))
     wv = jax.jit(jax.vmap(fp.base.w))
     n = len(targets)
     dc = np.broadcast_to(fp.dc_si, (n, 5))

@@ -136,6 +136,7 @@ def test_robustness_of_a_stand_in_gives_fractions_and_errors_and_writes_json_and
     report, files = robustness.run_result(res, speeds=[3.0, 3.9], seeds=[1000, 1001, 1002],
                                           rollouts=stand_in_rollouts(seen))
     assert [c.name for c in seen] == ["unseen_rough", "flat", "half_dt"] and seen[2].dt == 2.5e-4
+    assert all(c.backend == "mjx" for c in seen)  # the result's own physics backend
     rough, flat, half = report["conditions"]
     r30, r39 = rough["per_speed"]
     assert (r30["n_running"], r39["n_running"], r39["n_runs"]) == (3, 2, 3)  # run 0 falls at 3.9

@@ -103,11 +103,19 @@ def hexes(state, logs) -> dict:
             "log_best": [h(lg.best) for lg in logs], "log_mean": [h(lg.mean) for lg in logs]}
 
 
-def run(devices, start=0, stop=GENS, state=None):
+def run(devices, start=0, stop=GENS, state=None, saving=None):
+    """The search from `state` (None: fresh) for generations start..stop-1; saving: a folder for a
+    checkpoint after CK_AT generations."""
     problem, evaluate = problem_and_evaluate()
     s = Search(problem, evaluate, population=POP, sigma0=0.2, seed=11, devices=devices)
     logs = []
-    state = s.run(s.init() if state is None else state, start, stop, lambda g, st, lg, sec: logs.append(lg))
+
+    def on_generation(g, st, lg, sec):
+        logs.append(lg)
+        if saving is not None and g + 1 == CK_AT:
+            checkpoint.save(saving, CK_AT, st, s.k_run, {})
+
+    state = s.run(s.init() if state is None else state, start, stop, on_generation)
     return s, state, logs
 
 
@@ -117,12 +125,10 @@ def child(out: str) -> None:
     res = {"splits": {str(p): [(sp.n_devices, sp.block, sp.padded) for sp in
                                [sharding.PopulationSplit(p, jax.devices())]][0] for p in (3, 4, 10, 12)}}
     for d in (4, 3, 2):
-        s, state, logs = run(d)
+        s, state, logs = run(d, saving=Path(out).parent / "ck" if d == N_DEV else None)
         res[str(d)] = {"result": hexes(state, logs), "n_devices": s.split.n_devices, "block": s.split.block,
                        "compiled_on": s.split.compiled_on(), "n_traces": s.n_traces,
                        "state_on": sorted(x.id for x in state.best_J.devices())}
-    s, state, _ = run(N_DEV, 0, CK_AT)
-    checkpoint.save(Path(out).parent / "ck", CK_AT, state, s.k_run, {})
     Path(out).write_text(json.dumps(res))
 
 
