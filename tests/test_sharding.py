@@ -1,9 +1,11 @@
 """The population split over devices (`optim.sharding`): a search on N devices equals the one-device
-search bit for bit, padding included, and a checkpoint moves between device counts.
+search bit for bit, padding included, also over two processes (`jax.distributed`), and a checkpoint
+moves between device counts.
 
-XLA_FLAGS must be set before JAX starts its backend, so the 4-device half runs in a subprocess
-(`--xla_force_host_platform_device_count=4`, CPU) that writes its results as JSON; this process (one
-device) runs the same searches and compares. The stand-in rollout is built like
+XLA_FLAGS must be set before JAX starts its backend, so the multi-device runs are subprocesses
+(`--xla_force_host_platform_device_count`, CPU) that write their results as JSON: one process with 4
+devices, and two processes with 2 devices each joined through NEUROMECH_COORDINATOR (gloo collectives);
+this process (one device) runs the same search and compares. The stand-in rollout is built like
 `experiments.runner.build_evaluate`: a `lax.scan` per member, vmapped over scenarios (closing over
 per-column constants) and over the population. The real environment is not run here (4 compiles of
 it take minutes on a 2-core CPU); docs/sharding.md says how it was checked.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -77,7 +80,7 @@ def problem_and_evaluate(n_search=2, n_per=2):
             x = x + 0.2 * (u - x) + 0.02 * jnp.tanh(3.0 * x + b + 0.01 * t) + 0.001 * jnp.sum(dc1)
             return x, jnp.sum((x - U_STAR) ** 2)
 
-        _, d = jax.lax.scan(body, jnp.full((N,), 0.5, jnp.float32), jnp.arange(60.0, dtype=jnp.float32))
+        _, d = jax.lax.scan(body, jnp.full((N,), 0.5, u.dtype), jnp.arange(60.0, dtype=u.dtype))
         return jnp.mean(d), jnp.exp(-jnp.sum(u))
 
     per_sc = jax.vmap(one, in_axes=(0, 0, 0))
@@ -132,18 +135,57 @@ def child(out: str) -> None:
     Path(out).write_text(json.dumps(res))
 
 
-@pytest.fixture(scope="module")
-def four_devices(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sharding") / "result.json"
-    flags = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={N_DEV}").strip()
-    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
-               JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+def multihost_child(out: str) -> None:
+    """Runs in each of two processes with 2 devices each: the search over all 4 devices of both."""
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    assert sharding.maybe_initialize_distributed()
+    assert (jax.process_count(), len(jax.devices()), len(jax.local_devices())) == (2, 4, 2)
+    s, state, logs = run(None)
+    Path(out).write_text(json.dumps({"result": hexes(state, logs), "n_devices": s.split.n_devices,
+                                     "compiled_on": s.split.compiled_on()}))
+
+
+def _launch(fn: str, out: Path, n_dev: int, **env_extra) -> subprocess.Popen:
+    flags = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n_dev}").strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1", **env_extra)
     code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]; "
-            f"import test_sharding; test_sharding.child({str(out)!r})")
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
-                       timeout=600)
-    assert r.returncode == 0, r.stderr[-4000:]
-    return json.loads(out.read_text()), out.parent / "ck"
+            f"import test_sharding; test_sharding.{fn}({str(out)!r})")
+    return subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def subprocesses(tmp_path_factory):
+    """Starts the 4-device process and the two 2-device processes at once; their JSON results."""
+    d = tmp_path_factory.mktemp("sharding")
+    coord = f"localhost:{_free_port()}"
+    procs = {"four": _launch("child", d / "four.json", N_DEV)}
+    for i in range(2):
+        procs[f"host{i}"] = _launch("multihost_child", d / f"host{i}.json", 2, NEUROMECH_COORDINATOR=coord,
+                                    NEUROMECH_NUM_PROCESSES="2", NEUROMECH_PROCESS_ID=str(i))
+    errors = {}
+    for name, p in procs.items():
+        try:
+            _, err = p.communicate(timeout=600)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            _, err = p.communicate()
+        if p.returncode != 0:
+            errors[name] = err[-3000:]
+    assert not errors, errors
+    return {name: json.loads((d / f"{name}.json").read_text()) for name in procs}, d / "ck"
+
+
+@pytest.fixture(scope="module")
+def four_devices(subprocesses):
+    return subprocesses[0]["four"], subprocesses[1]
 
 
 @pytest.fixture(scope="module")
@@ -165,6 +207,13 @@ def test_search_on_n_devices_is_bit_identical_to_one_device(four_devices, one_de
 def test_population_blocks_and_padding(four_devices):
     # P -> (devices used, candidates per device, rows scored) on 4 devices
     assert four_devices[0]["splits"] == {"3": [3, 1, 3], "4": [4, 1, 4], "10": [4, 3, 12], "12": [4, 3, 12]}
+
+
+@pytest.mark.parametrize("host", [0, 1])
+def test_two_processes_with_two_devices_each_equal_one_device(subprocesses, one_device, host):
+    got = subprocesses[0][f"host{host}"]
+    assert got["n_devices"] == 4 and len(got["compiled_on"]) == 2  # each process compiles for its own 2
+    assert got["result"] == one_device
 
 
 def test_checkpoint_of_a_4_device_run_resumes_on_one_device(four_devices, one_device):
