@@ -19,25 +19,7 @@ def _strict_ranks():
         yield
 
 
-@struct.dataclass
-class M:
-    """Measures-like: the fields and read-outs the costs use (contract of envs.measures)."""
-
-    fallen: jax.Array
-    x_fall: jax.Array
-    t_ds: jax.Array
-    v_avg: jax.Array
-    cost_of_transport: jax.Array
-    d_steady: jax.Array
-    t_reach: jax.Array
-    n_steps: jax.Array
-
-
-@struct.dataclass
-class Sc:
-    v_tgt: jax.Array
-    seg_start: jax.Array
-    win_end: jax.Array
+from fakes import FakeMeasures as M, FakeScenario as Sc  # noqa: E402
 
 
 def meas(**kw) -> M:

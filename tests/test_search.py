@@ -20,23 +20,7 @@ def _strict_ranks():
         yield
 
 
-@struct.dataclass
-class FakeMeasures:
-    fallen: jax.Array
-    x_fall: jax.Array
-    t_ds: jax.Array
-    v_avg: jax.Array
-    cost_of_transport: jax.Array
-    d_steady: jax.Array
-    t_reach: jax.Array
-    n_steps: jax.Array
-
-
-@struct.dataclass
-class FakeScenario:
-    v_tgt: jax.Array
-    seg_start: jax.Array
-    win_end: jax.Array
+from fakes import FakeMeasures, FakeScenario  # noqa: E402
 
 
 def scenarios(v_list, n_seg=1):

@@ -136,9 +136,8 @@ def child(out: str) -> None:
 
 
 def multihost_child(out: str) -> None:
-    """Runs in each of two processes with 2 devices each: the search over all 4 devices of both."""
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    assert sharding.maybe_initialize_distributed()
+    """Runs in each of two processes with 2 devices each: the search over all 4 devices of both
+    (`jax.distributed` was initialised before this module was imported: `_launch`)."""
     assert (jax.process_count(), len(jax.devices()), len(jax.local_devices())) == (2, 4, 2)
     s, state, logs = run(None)
     Path(out).write_text(json.dumps({"result": hexes(state, logs), "n_devices": s.split.n_devices,
@@ -149,7 +148,10 @@ def _launch(fn: str, out: Path, n_dev: int, **env_extra) -> subprocess.Popen:
     flags = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n_dev}").strip()
     env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1", **env_extra)
-    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]; "
+    # jax.distributed first: importing optim.search (evosax) already starts the backend
+    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]; import jax; "
+            "jax.config.update('jax_cpu_collectives_implementation', 'gloo'); "
+            "from optim import sharding; sharding.maybe_initialize_distributed(); "
             f"import test_sharding; test_sharding.{fn}({str(out)!r})")
     return subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)

@@ -151,23 +151,7 @@ def test_kfmap_at_zero_is_the_base_policy_at_f_and_stays_monotone():
         assert np.all(np.diff(np.asarray(g.values)) > 0)
 
 
-@struct.dataclass
-class FakeMeasures:
-    fallen: jax.Array
-    x_fall: jax.Array
-    t_ds: jax.Array
-    v_avg: jax.Array
-    cost_of_transport: jax.Array
-    d_steady: jax.Array
-    t_reach: jax.Array
-    n_steps: jax.Array
-
-
-@struct.dataclass
-class FakeScenario:
-    v_tgt: jax.Array
-    seg_start: jax.Array
-    win_end: jax.Array
+from fakes import FakeMeasures, FakeScenario  # noqa: E402
 
 
 def test_cma_es_refines_k_and_f_together_through_optim_search():

@@ -1,0 +1,23 @@
+"""Stand-ins shared by the optimiser tests: Measures-like and Scenario-like pytrees carrying exactly
+the fields and read-outs the costs use (the contract of `envs.measures` / `envs.scenario`)."""
+import jax
+from flax import struct
+
+
+@struct.dataclass
+class FakeMeasures:
+    fallen: jax.Array
+    x_fall: jax.Array
+    t_ds: jax.Array
+    v_avg: jax.Array
+    cost_of_transport: jax.Array
+    d_steady: jax.Array
+    t_reach: jax.Array
+    n_steps: jax.Array
+
+
+@struct.dataclass
+class FakeScenario:
+    v_tgt: jax.Array
+    seg_start: jax.Array
+    win_end: jax.Array
