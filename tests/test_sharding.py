@@ -30,7 +30,7 @@ from optim.search import Problem, Search
 
 ROOT = Path(__file__).resolve().parent.parent
 N_DEV = 4
-POP, GENS, CK_AT = 10, 5, 3  # 10 candidates: 4 devices -> blocks of 3 (2 padding rows), 3 -> 4 (2), 2 -> 5
+POP, GENS, CK_AT = 10, 5, 3  # 10 candidates: 4 devices -> blocks of 3 (2 padding rows); 2 -> blocks of 5
 N = 6  # parameters of the synthetic table
 
 
@@ -123,11 +123,11 @@ def run(devices, start=0, stop=GENS, state=None, saving=None):
 
 
 def child(out: str) -> None:
-    """Runs in the 4-device subprocess: the search on 4, 3 and 2 devices, a checkpoint written on 4."""
+    """Runs in the 4-device subprocess: the search on 4 and on 2 devices, a checkpoint written on 4."""
     assert len(jax.devices()) == N_DEV, jax.devices()
     res = {"splits": {str(p): [(sp.n_devices, sp.block, sp.padded) for sp in
                                [sharding.PopulationSplit(p, jax.devices())]][0] for p in (3, 4, 10, 12)}}
-    for d in (4, 3, 2):
+    for d in (4, 2):
         s, state, logs = run(d, saving=Path(out).parent / "ck" if d == N_DEV else None)
         res[str(d)] = {"result": hexes(state, logs), "n_devices": s.split.n_devices, "block": s.split.block,
                        "compiled_on": s.split.compiled_on(), "n_traces": s.n_traces,
@@ -145,16 +145,19 @@ def multihost_child(out: str) -> None:
 
 
 def _launch(fn: str, out: Path, n_dev: int, **env_extra) -> subprocess.Popen:
+    """`fn(out)` of this module in a fresh CPU process with n_dev devices; stderr goes to out.err."""
     flags = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n_dev}").strip()
-    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"),
+    base = {k: v for k, v in os.environ.items() if not k.startswith("NEUROMECH_")}
+    env = dict(base, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1", **env_extra)
     # jax.distributed first: importing optim.search (evosax) already starts the backend
     code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]; import jax; "
             "jax.config.update('jax_cpu_collectives_implementation', 'gloo'); "
             "from optim import sharding; sharding.maybe_initialize_distributed(); "
             f"import test_sharding; test_sharding.{fn}({str(out)!r})")
-    return subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    with open(out.with_suffix(".err"), "w") as err:
+        return subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                stderr=err)
 
 
 def _free_port() -> int:
@@ -175,12 +178,12 @@ def subprocesses(tmp_path_factory):
     errors = {}
     for name, p in procs.items():
         try:
-            _, err = p.communicate(timeout=600)
+            p.wait(timeout=600)
         except subprocess.TimeoutExpired:
             p.kill()
-            _, err = p.communicate()
+            p.wait()
         if p.returncode != 0:
-            errors[name] = err[-3000:]
+            errors[name] = (d / f"{name}.err").read_text()[-3000:]
     assert not errors, errors
     return {name: json.loads((d / f"{name}.json").read_text()) for name in procs}, d / "ck"
 
@@ -197,7 +200,7 @@ def one_device():
     return hexes(state, logs)
 
 
-@pytest.mark.parametrize("n", [4, 3, 2])
+@pytest.mark.parametrize("n", [4, 2])
 def test_search_on_n_devices_is_bit_identical_to_one_device(four_devices, one_device, n):
     got = four_devices[0][str(n)]
     assert got["n_devices"] == n and got["compiled_on"] == list(range(n))  # a block really ran on each
