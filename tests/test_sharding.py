@@ -23,34 +23,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import struct
 
 from optim import checkpoint, maps, sharding
 from optim.search import Problem, Search
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fakes import FakeMeasures, FakeScenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 N_DEV = 4
 POP, GENS, CK_AT = 10, 5, 3  # 10 candidates: 4 devices -> blocks of 3 (2 padding rows); 2 -> blocks of 5
 N = 6  # parameters of the synthetic table
-
-
-@struct.dataclass
-class FakeMeasures:
-    fallen: jax.Array
-    x_fall: jax.Array
-    t_ds: jax.Array
-    v_avg: jax.Array
-    cost_of_transport: jax.Array
-    d_steady: jax.Array
-    t_reach: jax.Array
-    n_steps: jax.Array
-
-
-@struct.dataclass
-class FakeScenario:
-    v_tgt: jax.Array
-    seg_start: jax.Array
-    win_end: jax.Array
 
 
 def space():
