@@ -16,11 +16,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	JAX_PLATFORMS=cpu $(BIN)/neuromech run $(CONFIG)
 
+# two workers: XLA compiles on one core, and compiling is most of the suite's time
 test: $(STAMP)
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q tests
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n 2 tests
 
 test-x64: $(STAMP)
-	JAX_PLATFORMS=cpu JAX_ENABLE_X64=1 $(BIN)/python -m pytest -q tests
+	JAX_PLATFORMS=cpu JAX_ENABLE_X64=1 $(BIN)/python -m pytest -q -n 2 tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_step.py
