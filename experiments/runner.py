@@ -49,18 +49,13 @@ def build_evaluate(cfg: Config) -> tuple[Callable, int, Any]:
     It is `envs.rollout.evaluate` with the reset done here, once, outside jit (`envs.step.reset`
     builds the pose with NumPy, so it cannot be traced inside the jitted generation).
     One-segment scenarios use w[:, :, 0] (64,) per rollout. Multi-segment ones (speed changes under
-    the K policy, where w changes with v_tgt) need `envs.step.step` to accept w (n_seg, 64) and use
-    the row of the active segment; until it does, this raises NotImplementedError.
+    the K policy, where w changes with v_tgt) pass w (n_seg, 64): `envs.step.step` uses the row of
+    the active segment (`envs.step.SEGMENT_W`).
     """
     from envs import rollout, scenario, step
 
     specs = [s for per in cfg.scenario_specs() for s in per]
     n_steps, n_seg = cfg.n_steps, len(specs[0].v_tgt)
-    if n_seg > 1 and not getattr(step, "SEGMENT_W", False):
-        raise NotImplementedError(
-            f"{cfg.name}: its scenarios have {n_seg} target-speed segments, and w changes with v_tgt "
-            "(K policy), but envs.step.step takes one w (64,) per rollout. envs.step must accept w "
-            "(n_seg, 64), use w[active segment], and set SEGMENT_W = True")
     made = [make_scenario(s) for s in specs]
     sc = jax.tree.map(lambda *x: jnp.stack(x), *made)
     ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend)
