@@ -88,15 +88,7 @@ def test_summary_counts_running_fractions_and_speed_errors():
     assert (b["frac_running"], b["err_mean"], b["err_abs_max"]) == (0.0, None, None)
 
 
-@struct.dataclass
-class FakeMeasures:
-    fallen: jax.Array
-    x_fall: jax.Array
-    t_ds: jax.Array
-    v_avg: jax.Array
-    cost_of_transport: jax.Array
-    d_steady: jax.Array
-    n_steps: jax.Array
+from fakes import FakeMeasures  # noqa: E402
 
 
 def stand_in_rollouts(seen: list):
@@ -113,7 +105,8 @@ def stand_in_rollouts(seen: list):
             fell = (jnp.arange(n)[None, :] == 0) & (v > 3.5) & (cond.terrain == "rough")
             z = jnp.zeros((v.shape[0], n))
             return FakeMeasures(fallen=fell, x_fall=z + 20.0, t_ds=z, v_avg=(v + off)[..., None],
-                                cost_of_transport=z + 3.0, d_steady=z + 0.1, n_steps=jnp.full(z.shape, 30, jnp.int32))
+                                cost_of_transport=z + 3.0, d_steady=z + 0.1, t_reach=z[..., None],
+                                n_steps=jnp.full(z.shape, 30, jnp.int32))
         return run
 
     return rollouts
