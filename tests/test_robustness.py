@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import struct
 
 from experiments import config, robustness, runner
 from experiments.config import ConfigError
