@@ -1,6 +1,7 @@
 """`neuromech` command line: run a search, replay a result, list the configs.
 
     neuromech run CONFIG [--resume] [--out DIR] [--generations N] [--population N] [--devices N]
+                         [--max-minutes M]
     neuromech replay RESULT [--video PATH]
     neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
     neuromech list
@@ -59,6 +60,7 @@ def _search_label(cfg, i: int) -> str:
 
 # ---------------------------------------------------------------- run
 def cmd_run(args) -> int:
+    t_process = time.perf_counter()
     import jax
 
     from optim import sharding
@@ -67,6 +69,9 @@ def cmd_run(args) -> int:
     from optim import checkpoint
     from optim.search import Search, evaluate_point
 
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        _err(f"--max-minutes must be > 0 (got {args.max_minutes})")
+        return 2
     cfg = config_mod.load(args.config)
     cfg = config_mod.override(cfg, generations=args.generations, population=args.population)
     cfg = cfg.resolved(Path.cwd())
@@ -104,6 +109,9 @@ def cmd_run(args) -> int:
     checkpoint.write_atomic(resolved_path, cfg.model_dump_json(indent=2) + "\n")
 
     S, G = problem.n_search, cfg.generations
+    # --max-minutes: stop (checkpointed) before a generation that would end past the budget, counted from
+    # the start of this process (compiles included), so a search fits a time-limited command
+    budget_s = None if args.max_minutes is None else 60.0 * args.max_minutes
     t_start = time.perf_counter() - elapsed0
     gen_times: list[float] = []
 
@@ -130,8 +138,14 @@ def cmd_run(args) -> int:
               f"best-so-far {float(np.min(log.best_so_far)):.4g}  "
               f"[ok {br[0]} run {br[1]} ds {br[2]} unst {br[3]} fall {br[4]}]  "
               f"elapsed {_fmt_time(wall)}  ETA {_fmt_time(typical * (G - g - 1))}", file=sys.stderr, flush=True)
-        if (g + 1) % cfg.checkpoint_every == 0 or g + 1 == G:
+        out_of_time = budget_s is not None and time.perf_counter() - t_process + typical > budget_s
+        if (g + 1) % cfg.checkpoint_every == 0 or g + 1 == G or out_of_time:
             save(g + 1, st)
+        if out_of_time and g + 1 < G:
+            _err(f"[{cfg.name}] --max-minutes {args.max_minutes:g}: stopping after generation {g + 1} "
+                 f"(checkpointed); `--resume` continues it")
+            return True
+        return False
 
     if G == 0:  # evaluation only (e.g. fig6_tracking): score the initial parameters
         J, b, m = evaluate_point(problem, evaluate, np.zeros((S, problem.n_z), np.float32))
@@ -208,6 +222,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default results/<name>)")
     r.add_argument("--generations", type=int, help="override the config's generations")
     r.add_argument("--population", type=int, help="override the config's population")
+    r.add_argument("--max-minutes", type=float, help="stop (checkpointed, resumable) before this many minutes "
+                   "of wall time have passed")
     r.add_argument("--devices", type=int, help="score the population on the first N devices (default: all "
                    "visible; 1 = one device; same result on any N, docs/sharding.md)")
     r.set_defaults(func=cmd_run)

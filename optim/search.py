@@ -232,14 +232,18 @@ class Search:
         return self._tell(state, es, z, J, branch, m, k_tell)
 
     def run(self, state: SearchState, start: int, stop: int,
-            on_generation: Callable[[int, SearchState, GenLog, float], None] | None = None) -> SearchState:
-        """Generations start..stop-1; `on_generation(g, state, log, seconds)` after each (host)."""
+            on_generation: Callable[[int, SearchState, GenLog, float], bool | None] | None = None
+            ) -> SearchState:
+        """Generations start..stop-1; `on_generation(g, state, log, seconds)` after each (host).
+
+        A truthy return from `on_generation` stops the loop after generation g (a wall-clock budget: the
+        caller has checkpointed, and a resume continues with generation g + 1 as if never stopped)."""
         for g in range(start, stop):
             t0 = time.perf_counter()
             state, log = self.step(state, g)
             log = jax.device_get(log)
-            if on_generation is not None:
-                on_generation(g, state, log, time.perf_counter() - t0)
+            if on_generation is not None and on_generation(g, state, log, time.perf_counter() - t0):
+                break
         return state
 
     def mean(self, state: SearchState):

@@ -85,10 +85,13 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
     r = neuromech("run", "smoke", "--out", str(out))
     assert r.returncode == 2 and "--resume" in r.stderr
 
-    # resume to 3 generations: the first two rows are kept as they were
-    r = neuromech("run", "smoke", "--out", str(out), "--resume", "--generations", "3")
+    # resume toward 4 generations under a wall-clock budget already spent: exactly one generation runs,
+    # is checkpointed, and the run says how to continue; the first two rows are kept as they were
+    r = neuromech("run", "smoke", "--out", str(out), "--resume", "--generations", "4", "--max-minutes", "0.001")
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "resuming smoke from generation 2" in r.stderr and "gen 3/3" in r.stderr
+    assert "resuming smoke from generation 2" in r.stderr and "gen 3/4" in r.stderr and "gen 4/4" not in r.stderr
+    assert "stopping after generation 3 (checkpointed)" in r.stderr
+    assert sorted(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())[-1] == 3
     rows3 = history(out)
     assert [int(x["generation"]) for x in rows3] == [0, 1, 2]
     assert [x["best_J"] for x in rows3[:2]] == [x["best_J"] for x in rows]
