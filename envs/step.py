@@ -130,9 +130,14 @@ def _met_power(ec: EnvConsts, stim, act, mo) -> jnp.ndarray:
     return metabolics.total_power(p, add_basal=ec.add_basal, body_mass=ec.body.seg.mass)
 
 
-def reset(ec: EnvConsts, sc: Scenario, pose: Pose = Pose()) -> EnvState:
-    """Initial state from a pose; the delay rings are filled with the initial sample (constant past)."""
+def reset(ec: EnvConsts, sc: Scenario, pose: Pose = Pose(), vx=None) -> EnvState:
+    """Initial state from a pose; the delay rings are filled with the initial sample (constant past).
+
+    vx (m/s, may be traced): overrides the pose's forward speed, so one compiled reset serves rollouts
+    that start at different speeds."""
     q, qd = pose.qpos_qvel(ec.body.seg)
+    if vx is not None:
+        qd = jnp.asarray(qd, dtype=jnp.result_type(float)).at[0].set(vx)
     ps = physics.init_state(ec.phys, q, qd)
     sd, _ = physics.sense(ec.phys, ps, sc.terrain)
     ps = ps.replace(con=sd.con)

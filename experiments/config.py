@@ -82,14 +82,15 @@ class Init(_Model):
     """Where the search starts (paths; relative ones are taken from the current directory).
 
     w: a named w JSON (`neuromech.wparams.save`); K: a K JSON (`best_K.json`); w_sweep: the result
-    folder of a w sweep (its `sweep.json`), for a K least-squares warm start or per-speed w starts;
+    folder of a w sweep (its `sweep.json`), or a list of them (their speeds pooled), for a K
+    least-squares warm start or per-speed w starts;
     dc: a dc JSON (`best_dc.json`) to start a dc search from (instead of [dc] init).
     Nothing given: `neuromech.wparams.defaults()` (slope 0 for K).
     """
 
     w: str | None = None
     K: str | None = None
-    w_sweep: str | None = None
+    w_sweep: str | tuple[str, ...] | None = None  # one folder, or several whose speeds are pooled
     dc: str | None = None
 
     @pydantic.model_validator(mode="after")
@@ -101,7 +102,8 @@ class Init(_Model):
 
     def resolved(self, base: Path) -> "Init":
         f = lambda p: None if p is None else str((base / p).resolve())
-        return Init(w=f(self.w), K=f(self.K), w_sweep=f(self.w_sweep), dc=f(self.dc))
+        sw = self.w_sweep if not isinstance(self.w_sweep, tuple) else tuple(f(p) for p in self.w_sweep)
+        return Init(w=f(self.w), K=f(self.K), w_sweep=f(sw) if isinstance(sw, str) else sw, dc=f(self.dc))
 
 
 class DcConfig(_Model):
@@ -160,6 +162,7 @@ class ScenarioSpec:
     push_f: tuple[float, ...] = ()  # N per push window (n_seg entries, zero-padded), () = no push
     push_start: tuple[float, ...] = ()  # s
     push_end: tuple[float, ...] = ()  # s
+    v_start: float = 3.0  # m/s, forward speed of the running start (Config.start_speed)
 
 
 class Config(_Model):
@@ -182,6 +185,10 @@ class Config(_Model):
     v_tgt: tuple[Speed, ...] | None = Field(None, min_length=1, max_length=1024)  # w searches
     sweep: Sweep | None = None  # w searches
     v_ref: Speed = 3.0  # m/s, reference speed of the K policy
+    # CHOICE (the paper does not say): the forward speed of the mid-flight running start. None: the
+    # pose's 3.0 m/s (envs.step.Pose; None, not 3.0, so resolved configs of earlier runs still match);
+    # "v_tgt": each rollout starts at its first segment's target speed (a sweep away from 3.0 m/s)
+    start_speed: Speed | Literal["v_tgt"] | None = None
     schedule: tuple[Schedule, ...] = Field((), max_length=64)  # K and dc searches
     terrain: Terrain = Terrain()
     init: Init = Init()
@@ -282,12 +289,19 @@ class Config(_Model):
         tag = lambda s: "" if s is None else f"_seed{s}"
         if self.search == "w":
             return tuple(tuple(ScenarioSpec(f"v{v:.2f}{tag(s)}", (v,), (0.0,), self.t_sim, self.settle, s,
-                                            t.rough_start, **self.push_arrays(1)) for s in seeds)
+                                            t.rough_start, **self.push_arrays(1), v_start=self._v_start((v,)))
+                               for s in seeds)
                          for v in self.speeds)
         pa = self.push_arrays(len(self.schedule[0].v_tgt))
         return (tuple(ScenarioSpec(f"{sch.label}{tag(s)}", tuple(sch.v_tgt), (0.0,) + tuple(sch.t_switch),
-                                   self.t_sim, self.settle, s, t.rough_start, **pa)
+                                   self.t_sim, self.settle, s, t.rough_start, **pa,
+                                   v_start=self._v_start(sch.v_tgt))
                       for sch in self.schedule for s in seeds),)
+
+    def _v_start(self, v_tgt) -> float:
+        if self.start_speed is None:
+            return 3.0  # envs.step.Pose.vx
+        return float(v_tgt[0]) if self.start_speed == "v_tgt" else float(self.start_speed)
 
     def cost_weights(self) -> tuple[float, ...]:
         """(n_per,): mean over terrain seeds, sum over schedules (J_acc + J_dec for the K search)."""

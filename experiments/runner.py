@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -59,7 +59,8 @@ def build_evaluate(cfg: Config) -> tuple[Callable, int, Any]:
     made = [make_scenario(s) for s in specs]
     sc = jax.tree.map(lambda *x: jnp.stack(x), *made)
     ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend)
-    s0 = jax.jit(jax.vmap(lambda c: step.reset(ec, c)))(sc)  # (C,); jitted: eager costs ~40 s on a CPU
+    v0 = jnp.asarray([s.v_start for s in specs], jnp.float32)  # (C,) m/s, Config.start_speed
+    s0 = jax.jit(jax.vmap(lambda c, v: step.reset(ec, c, vx=v)))(sc, v0)  # (C,); jitted: eager is ~40 s on a CPU
 
     def one(w1, dc1, sc1, s01):
         w1 = w1[0] if n_seg == 1 else w1
@@ -90,23 +91,27 @@ def default_w() -> np.ndarray:
     return np.asarray(wparams.defaults(), np.float32)
 
 
-def read_sweep(folder: str | Path, steady_only: bool = True) -> list[tuple[float, np.ndarray, float, int]]:
-    """[(v_tgt, w, best J, branch)] of a w-sweep result folder (its sweep.json).
+def read_sweep(folder: str | Path | Sequence[str | Path], steady_only: bool = True
+               ) -> list[tuple[float, np.ndarray, float, int]]:
+    """[(v_tgt, w, best J, branch)] of a w-sweep result folder (its sweep.json), or of several pooled.
 
     steady_only: keep the speeds whose best was steady running (Eq. (2a)); ValueError if none.
     """
-    folder = Path(folder)
-    idx = folder / "sweep.json"
-    if not idx.is_file():
-        raise ValueError(f"{folder} holds no sweep.json (the result folder of a w search)")
-    d = json.loads(idx.read_text())
-    rows = [(float(v), load_w(folder / f), float(J), costs.BRANCH_NAMES.index(b))
-            for v, f, J, b in zip(d["v_tgt"], d["files"], d["best_J"], d["branch"])]
+    folders = [Path(folder)] if isinstance(folder, (str, Path)) else [Path(f) for f in folder]
+    rows = []
+    for fo in folders:
+        idx = fo / "sweep.json"
+        if not idx.is_file():
+            raise ValueError(f"{fo} holds no sweep.json (the result folder of a w search)")
+        d = json.loads(idx.read_text())
+        rows += [(float(v), load_w(fo / f), float(J), costs.BRANCH_NAMES.index(b))
+                 for v, f, J, b in zip(d["v_tgt"], d["files"], d["best_J"], d["branch"])]
     if steady_only:
         rows = [r for r in rows if r[3] <= costs.STEADY]
         if not rows:
-            raise ValueError(f"{idx}: no speed reached steady running (branch 'steady'); nothing to fit")
-    return rows
+            raise ValueError(f"{[str(f) for f in folders]}: no speed reached steady running (branch 'steady'); "
+                             "nothing to fit")
+    return sorted(rows, key=lambda r: r[0])
 
 
 def _base_policy(cfg: Config, space: maps.WSpace, names) -> maps.KPolicy:

@@ -145,6 +145,20 @@ def test_k_warm_start_fits_the_steady_speeds_of_a_sweep(tmp_path):
     np.testing.assert_allclose(K, np.stack([np.full(64, 0.5), np.full(64, 0.2)], -1), atol=1e-5)
 
 
+def test_k_warm_start_pools_the_speeds_of_several_sweep_folders(tmp_path):
+    from experiments import runner
+    from optim import maps
+    (tmp_path / "lo").mkdir()
+    (tmp_path / "hi").mkdir()
+    _fake_sweep(tmp_path / "lo", [2.4], ["steady"])  # one speed each: no line through either alone
+    _fake_sweep(tmp_path / "hi", [3.6, 4.2], ["steady", "fall"])
+    rows = runner.read_sweep([tmp_path / "hi", tmp_path / "lo"])
+    assert [r[0] for r in rows] == [2.4, 3.6]  # pooled, steady only, by speed
+    pm = runner.build_maps(_k_config(tmp_path, f'w_sweep = ["{tmp_path / "lo"}", "{tmp_path / "hi"}"]'))
+    K = np.asarray(maps.unstack(pm, 0).base.K)
+    np.testing.assert_allclose(K, np.stack([np.full(64, 0.5), np.full(64, 0.2)], -1), atol=1e-5)
+
+
 def test_best_k_and_dc_files_give_back_the_same_parameters_on_replay(tmp_path):
     import jax
     import jax.numpy as jnp

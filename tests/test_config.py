@@ -160,6 +160,21 @@ def test_w_sweep_layout_is_one_search_per_speed():
     assert specs[5][0].v_tgt == (2.5,) and specs[5][0].rough_seed == 0 and cfg.cost_weights() == (1.0,)
 
 
+def test_start_speed_v_tgt_starts_each_rollout_at_its_first_target(tmp_path):
+    sweep = config.validate({**config.load("w_sweep").model_dump(), "start_speed": "v_tgt"}, "x")
+    assert [p[0].v_start for p in sweep.scenario_specs()][:3] == [2.0, 2.1, 2.2]
+    k = config.validate({**config.load("K_search").model_dump(), "start_speed": "v_tgt"}, "x")
+    assert [s.v_start for s in k.scenario_specs()[0]] == [2.4, 3.9]
+    fixed = config.validate({**config.load("K_search").model_dump(), "start_speed": 3.5}, "x")
+    assert {s.v_start for s in fixed.scenario_specs()[0]} == {3.5}
+    # absent: the pose's 3.0 m/s, and the resolved config of an earlier run (no such key) still matches
+    assert {s.v_start for s in config.load("w_3ms_rough").scenario_specs()[0]} == {3.0}
+    assert config.load("w_3ms_rough").model_dump()["start_speed"] is None
+    with pytest.raises(ConfigError) as e:
+        config.load(write(tmp_path, MINIMAL + 'start_speed = "fast"\n'))
+    assert "start_speed" in str(e.value)
+
+
 def test_overrides_are_revalidated_and_name_the_command_line():
     cfg = config.override(config.load("smoke"), generations=7, population=None)
     assert cfg.generations == 7 and cfg.population == 8
@@ -178,3 +193,5 @@ def test_resolved_makes_init_paths_absolute(tmp_path):
     cfg = config.load("w_sweep").resolved(tmp_path)
     assert cfg.init.w == str((tmp_path / "results/w_3ms_rough/best_w.json").resolve())
     assert Config.model_validate_json(cfg.model_dump_json()) == cfg  # what config.resolved.json holds
+    pooled = config.validate({**config.load("K_search").model_dump(), "init": {"w_sweep": ["a", "b"]}}, "x")
+    assert pooled.resolved(tmp_path).init.w_sweep == (str(tmp_path / "a"), str(tmp_path / "b"))

@@ -123,3 +123,13 @@ def test_out_of_range_step_size_is_refused_with_a_clear_error():
         st.EnvConsts.build(dt=3e-4)
     with pytest.raises(ValueError, match="energy model"):
         st.EnvConsts.build(energy="bogus")
+
+
+def test_traced_start_speed_equals_a_pose_built_at_that_speed(env):
+    """One compiled reset serves every start speed of a sweep (Config.start_speed = "v_tgt")."""
+    ec, sc = env
+    traced = jax.jit(lambda v: st.reset(ec, sc, vx=v))(jnp.float32(2.4))
+    built = jax.jit(lambda: st.reset(ec, sc, st.Pose(vx=2.4)))()  # both jitted: eager differs by rounding
+    _leaves_close(traced, built, 0.0, 0.0, "reset(vx=2.4) vs Pose(vx=2.4)")
+    assert float(traced.phys.qvel[0]) == pytest.approx(2.4)
+    assert float(st.reset(ec, sc).phys.qvel[0]) == pytest.approx(3.0)
