@@ -55,7 +55,7 @@ def _history_csv(rows: list[list]) -> str:
 
 
 def _search_label(cfg, i: int) -> str:
-    return f"{cfg.speeds[i]:.2f}" if cfg.search == "w" else ""
+    return cfg.search_label(i)
 
 
 # ---------------------------------------------------------------- run
@@ -188,7 +188,8 @@ def cmd_replay(args) -> int:
     lab = runner.labels(cfg)
     for i in range(problem.n_search):
         was = stored.get("searches", [{}] * problem.n_search)[i].get("best_J") if stored else None
-        head = f"search {i}" + (f" (v_tgt {cfg.speeds[i]:.2f} m/s)" if cfg.search == "w" else "")
+        head = f"search {i}" + (f" (v_tgt {cfg.speeds[i]:.2f} m/s)" if cfg.search == "w"
+                                else f" ({cfg.search_label(i)})" if cfg.search_label(i) else "")
         print(f"{head}: J = {float(J[i]):.6g} [{costs.BRANCH_NAMES[int(b[i])]}]"
               + (f", stored best J = {was:.6g}" if was is not None else ""))
         for j, name in enumerate(lab[i]):

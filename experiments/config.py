@@ -112,6 +112,9 @@ class DcConfig(_Model):
 
     search: tuple[Strategy, ...] = Field(min_length=1, max_length=5)
     init: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    # true: one independent one-parameter search per (strategy of `search`, schedule), all scored in
+    # one batched rollout (Table I: C1..C5 x acc/dec in one run); false: one search of all of them
+    separately: bool = False
 
     @pydantic.field_validator("search")
     @classmethod
@@ -266,7 +269,22 @@ class Config(_Model):
 
     @property
     def n_search(self) -> int:
-        return len(self.speeds) if self.search == "w" else 1
+        return len(self.speeds) if self.search == "w" else len(self.dc_groups())
+
+    def dc_groups(self) -> tuple[tuple[tuple[str, ...], str | None], ...]:
+        """K and dc searches, per search: (searched strategies, schedule label or None = all schedules)."""
+        if self.search == "w":
+            return ()
+        if self.search == "dc" and self.dc.separately:
+            return tuple(((c,), sch.label) for c in self.dc.search for sch in self.schedule)
+        return ((tuple(self.dc.search) if self.dc else (), None),)
+
+    def search_label(self, i: int) -> str:
+        """A short name of search i: its speed (w), its strategy and schedule (dc separately), or ''."""
+        if self.search == "w":
+            return f"{self.speeds[i]:.2f}"
+        strat, sch = self.dc_groups()[i]
+        return "" if sch is None else f"{strat[0]}_{sch}"
 
     @property
     def cost_kind(self) -> str:
@@ -293,10 +311,13 @@ class Config(_Model):
                                for s in seeds)
                          for v in self.speeds)
         pa = self.push_arrays(len(self.schedule[0].v_tgt))
-        return (tuple(ScenarioSpec(f"{sch.label}{tag(s)}", tuple(sch.v_tgt), (0.0,) + tuple(sch.t_switch),
-                                   self.t_sim, self.settle, s, t.rough_start, **pa,
-                                   v_start=self._v_start(sch.v_tgt))
-                      for sch in self.schedule for s in seeds),)
+        spec = lambda sch, s, pre="": ScenarioSpec(f"{pre}{sch.label}{tag(s)}", tuple(sch.v_tgt),
+                                                   (0.0,) + tuple(sch.t_switch), self.t_sim, self.settle, s,
+                                                   t.rough_start, **pa, v_start=self._v_start(sch.v_tgt))
+        by_label = {sch.label: sch for sch in self.schedule}
+        return tuple(tuple(spec(sch, s) for sch in self.schedule for s in seeds) if lab is None
+                     else tuple(spec(by_label[lab], s, f"{strat[0]}_") for s in seeds)
+                     for strat, lab in self.dc_groups())
 
     def _v_start(self, v_tgt) -> float:
         if self.start_speed is None:
@@ -306,7 +327,7 @@ class Config(_Model):
     def cost_weights(self) -> tuple[float, ...]:
         """(n_per,): mean over terrain seeds, sum over schedules (J_acc + J_dec for the K search)."""
         n_seeds = len(self._seeds())
-        n_sched = 1 if self.search == "w" else len(self.schedule)
+        n_sched = 1 if self.search == "w" or (self.dc is not None and self.dc.separately) else len(self.schedule)
         return (1.0 / n_seeds,) * (n_seeds * n_sched)
 
     def resolved(self, base: Path) -> "Config":

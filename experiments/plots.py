@@ -73,11 +73,11 @@ def source_hash(res: Path) -> str:
     """sha256 over the files a recording depends on: the resolved config and the stored best parameters
     (and a dc result's fixed K). A trajectory.npz with another hash is stale."""
     res = Path(res)
-    files = [res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json",
-                                                                                 res / "best_dc.json"]
+    files = ([res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json"]
+             + sorted(res.glob("best_dc*.json")))
     try:
         k = json.loads((res / "config.resolved.json").read_text()).get("init", {}).get("K")
-        if k and (res / "best_dc.json").is_file():
+        if k and any(res.glob("best_dc*.json")):
             files.append(Path(k))
     except (OSError, ValueError):
         pass

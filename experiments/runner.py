@@ -140,7 +140,7 @@ def build_maps(cfg: Config):
         return maps.stack([maps.KMap.around(policy)])
     dc0 = (maps.dc_from_dict(json.loads(Path(cfg.init.dc).read_text())) if cfg.init.dc is not None
            else maps.dc_from_io(cfg.dc.init))
-    return maps.stack([maps.DcMap.build(policy, cfg.dc.search, dc0)])
+    return maps.stack([maps.DcMap.build(policy, strat, dc0) for strat, _ in cfg.dc_groups()])
 
 
 def build_problem(cfg: Config, scenarios: Any, pmap) -> Problem:
@@ -182,6 +182,10 @@ def w_file(cfg: Config, i: int) -> str:
     return "best_w.json" if cfg.n_search == 1 else f"best_w_v{cfg.speeds[i]:.2f}.json"
 
 
+def dc_file(cfg: Config, i: int) -> str:
+    return "best_dc.json" if cfg.n_search == 1 else f"best_dc_{cfg.search_label(i)}.json"
+
+
 def export(out: Path, cfg: Config, problem: Problem, best_z, best_J, best_branch, best_m,
            generation: int) -> list[Path]:
     """Write the best parameters and their measures; returns the files written."""
@@ -210,10 +214,11 @@ def export(out: Path, cfg: Config, problem: Problem, best_z, best_J, best_branch
         checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(pol, names), "meta": meta(0)})
         written.append(out / "best_K.json")
     else:
-        dm = maps.unstack(problem.pmap, 0)
-        dc = np.asarray(dm.dc(jnp.asarray(best_z[0])))
-        checkpoint.write_json(out / "best_dc.json", {**maps.dc_to_dict(dc, cfg.dc.search), "meta": meta(0)})
-        written.append(out / "best_dc.json")
+        for i, (strat, _) in enumerate(cfg.dc_groups()):
+            dc = np.asarray(maps.unstack(problem.pmap, i).dc(jnp.asarray(best_z[i])))
+            p = out / dc_file(cfg, i)
+            checkpoint.write_json(p, {**maps.dc_to_dict(dc, strat), "meta": meta(i)})
+            written.append(p)
     lab = labels(cfg)
     checkpoint.write_json(out / "best_measures.json", {
         "generation": generation,
@@ -234,5 +239,5 @@ def result_maps(cfg: Config, out: Path):
         pol = maps.k_from_dict(json.loads((out / "best_K.json").read_text()), space, names)
         return maps.stack([maps.KMap.around(pol)])
     pol = _base_policy(cfg, space, names)
-    dc = maps.dc_from_dict(json.loads((out / "best_dc.json").read_text()))
-    return maps.stack([maps.DcMap.build(pol, cfg.dc.search, dc)])
+    return maps.stack([maps.DcMap.build(pol, strat, maps.dc_from_dict(json.loads((out / dc_file(cfg, i)).read_text())))
+                       for i, (strat, _) in enumerate(cfg.dc_groups())])

@@ -211,3 +211,45 @@ def _fake_best_measures():
     from types import SimpleNamespace
     return SimpleNamespace(fallen=np.array([[False]]), x_fall=np.array([[60.0]]), v_avg=np.array([[[2.5, 3.75]]]),
                            t_reach=np.array([[[0.0, np.inf]]]), n_steps=np.array([[40]]))
+
+
+def test_dc_table_is_one_search_per_strategy_and_schedule_and_each_replays_its_own_dc(tmp_path):
+    """Table I in one run (dc.separately): C2 and C5, each alone, for acc and for dec = 4 searches."""
+    import jax.numpy as jnp
+    from types import SimpleNamespace
+
+    from experiments import config, runner
+    from optim import maps
+    _fake_sweep(tmp_path, [2.4, 3.6], ["steady", "steady"])
+    cfg_k = _k_config(tmp_path, f'w_sweep = "{tmp_path}"')
+    pm_k = runner.build_maps(cfg_k)
+    runner.export(tmp_path / "K", cfg_k, runner.build_problem(cfg_k, _scenarios(cfg_k), pm_k),
+                  jnp.zeros((1, 128)), np.array([1.0]), np.array([0]), _fake_best_measures(), 1)
+    p = tmp_path / "table.toml"
+    p.write_text('name = "tab"\nsearch = "dc"\nt_sim = 20.0\n'
+                 '[[schedule]]\nlabel = "acc"\nv_tgt = [2.4, 3.9]\nt_switch = [10.0]\n'
+                 '[[schedule]]\nlabel = "dec"\nv_tgt = [3.9, 2.4]\nt_switch = [10.0]\n'
+                 f'[init]\nK = "{tmp_path / "K" / "best_K.json"}"\n'
+                 '[dc]\nsearch = ["C2", "C5"]\ninit = [0, 0, 0, 0, 20]\nseparately = true\n')
+    cfg = config.load(p)
+    assert [cfg.search_label(i) for i in range(cfg.n_search)] == ["C2_acc", "C2_dec", "C5_acc", "C5_dec"]
+    assert [[s.label for s in per] for per in cfg.scenario_specs()] == [["C2_acc"], ["C2_dec"], ["C5_acc"], ["C5_dec"]]
+    assert [s[0].v_tgt for s in cfg.scenario_specs()] == [(2.4, 3.9), (3.9, 2.4)] * 2
+    assert cfg.cost_weights() == (1.0,)  # each search scores its one schedule
+    pm = runner.build_maps(cfg)
+    problem = runner.build_problem(cfg, _scenarios(cfg), pm)
+    assert problem.n_search == 4 and problem.n_z == 1  # one parameter per search
+    z = jnp.asarray([[0.1], [0.2], [0.3], [0.4]])
+    m = SimpleNamespace(**{k: np.repeat(v, 4, axis=0) for k, v in vars(_fake_best_measures()).items()})
+    runner.export(tmp_path / "tab", cfg, problem, z, np.array([1.0, 2.0, 3.0, 4.0]), np.zeros(4, int), m, 5)
+    files = sorted(f.name for f in (tmp_path / "tab").glob("best_dc_*.json"))
+    assert files == ["best_dc_C2_acc.json", "best_dc_C2_dec.json", "best_dc_C5_acc.json", "best_dc_C5_dec.json"]
+    c2 = json.loads((tmp_path / "tab" / "best_dc_C2_dec.json").read_text())
+    assert c2["searched"] == ["C2"] and c2["meta"]["best_J"] == 2.0
+    assert c2["dc"]["C2"] == pytest.approx(2.0, rel=1e-5) and c2["dc"]["C5"] == pytest.approx(20.0)  # 0.2 x 10
+    c5 = json.loads((tmp_path / "tab" / "best_dc_C5_acc.json").read_text())
+    assert c5["dc"]["C5"] == pytest.approx(20.0 + 3.0, rel=1e-5) and c5["dc"]["C2"] == 0.0
+    back = runner.result_maps(cfg, tmp_path / "tab")  # replay: z = 0 of each search is its stored best
+    for i in range(4):
+        np.testing.assert_allclose(np.asarray(maps.unstack(back, i).dc(jnp.zeros(1))),
+                                   np.asarray(maps.unstack(pm, i).dc(z[i])), rtol=1e-5, atol=1e-7)
