@@ -17,7 +17,7 @@ For each speed and condition: the fraction of runs that keep running (Eq. (2) br
 steady: not fallen, steady, no double stance), the fraction within v_tol of the target, and the speed
 error v_avg - v_tgt of the running ones (mean, mean |.|, max |.|). Written to RESULT/robustness.json and
 RESULT/robustness.md (atomic). The rollouts are injected (`rollouts(condition, speeds) -> run(w, dc)`):
-the real one is `optim.speedmap.constant_speed_rollouts`, the tests use stand-ins.
+the real one is `experiments.policies.constant_speed_rollouts`, the tests use stand-ins.
 
 Table I (`speed_change_rows`): for every 2-segment scenario of a K/dc/push result the average
 acceleration a = (v_tgt,2 - v_tgt,1) / dt, dt = t_reach[1] - seg_start[1] (the Eq. (3a) time to reach
@@ -53,6 +53,7 @@ class Condition:
     seeds: tuple[int, ...]
     rough_start: float = 10.0  # m
     backend: str | None = None  # physics backend of the config (None: its default); run_result: the result's
+    start_speed: float | str | None = None  # Config.start_speed (None: 3.0 m/s); run_result: the result's
 
     @property
     def n_steps(self) -> int:
@@ -72,13 +73,14 @@ class Condition:
 
 def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = SETTLE,
                        seeds: Sequence[int] = DEFAULT_SEEDS, rough_start: float = 10.0,
-                       names: Sequence[str] = CONDITIONS, backend: str | None = None) -> tuple[Condition, ...]:
+                       names: Sequence[str] = CONDITIONS, backend: str | None = None,
+                       start_speed: float | str | None = None) -> tuple[Condition, ...]:
     """unseen_rough (rough courses of `seeds`), flat, half_dt (flat at dt / 2); in `names` order."""
     s = tuple(int(x) for x in seeds)
-    flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start, backend)
+    flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start, backend, start_speed)
     lo, hi = (min(s), max(s)) if s else (0, 0)
     allc = {"unseen_rough": Condition("unseen_rough", f"rough, unseen seeds {lo}..{hi}", dt, t_sim, settle, "rough",
-                                      s, rough_start, backend),
+                                      s, rough_start, backend, start_speed),
             "flat": flat, "half_dt": flat.halved()}
     bad = [n for n in names if n not in allc]
     if bad:
@@ -143,10 +145,11 @@ def evaluate(policy, dc_si, speeds: Sequence[float], conditions: Sequence[Condit
 
 def env_rollouts(cond: Condition, speeds: Sequence[float]):
     """The real environment's constant-speed rollouts of one condition (compiled once per condition)."""
-    from optim import speedmap
-    run, _ = speedmap.constant_speed_rollouts(speeds, dt=cond.dt, t_sim=cond.t_sim, settle=cond.settle,
+    from experiments import policies
+    run, _ = policies.constant_speed_rollouts(speeds, dt=cond.dt, t_sim=cond.t_sim, settle=cond.settle,
                                               terrain=cond.terrain, seeds=cond.seeds, rough_start=cond.rough_start,
-                                              name=f"robust_{cond.name}", backend=cond.backend)
+                                              name=f"robust_{cond.name}", backend=cond.backend,
+                                              start_speed=cond.start_speed)
     return run
 
 
@@ -184,14 +187,14 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
                out: str | Path | None = None, log: Callable[[str], None] | None = None) -> tuple[dict, list[Path]]:
     """Evaluate the final policy of `result` under the conditions; write robustness.json and .md
     (into `out`, default the result folder). Returns (report, files)."""
+    from experiments import policies
     from optim import checkpoint, costs
-    from optim import speedmap as sm
 
-    fp = sm.load_policy(result, speedmap=speedmap, dc=dc, use_dc=use_dc)
+    fp = policies.load_policy(result, speedmap=speedmap, dc=dc, use_dc=use_dc)
     cfg = fp.cfg
     if conditions is None:
         conditions = default_conditions(cfg.dt, t_sim, settle, seeds, cfg.terrain.rough_start, condition_names,
-                                        getattr(cfg, "backend", None))
+                                        getattr(cfg, "backend", None), cfg.start_speed)
     used = set(cfg.terrain.seeds) if cfg.terrain.kind == "rough" else set()
     for c in conditions:
         if c.terrain == "rough" and used & set(c.seeds):
@@ -295,6 +298,7 @@ def cmd_robustness(args) -> int:
 
 
 def cmd_speedmap(args) -> int:
+    from experiments import policies
     from optim import checkpoint
     from optim import speedmap as sm
 
@@ -302,7 +306,7 @@ def cmd_speedmap(args) -> int:
     res = res.parent if res.is_file() else res
     out = Path(args.out) if args.out else res
     targets = _floats(args.targets)
-    ev, fp = sm.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, use_dc=args.use_dc, log=_say)
+    ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, use_dc=args.use_dc, log=_say)
     cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, log=_say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol,
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
@@ -313,7 +317,7 @@ def cmd_speedmap(args) -> int:
     _say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
          f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {path}")
     if args.refine_generations:
-        meta = sm.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
+        meta = policies.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
                          population=args.refine_population, log=_say)
         _say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")
     return 0 if cal.converged else 1

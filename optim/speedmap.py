@@ -26,9 +26,10 @@ stop when every |a_j - v_j| <= tol (0.05 m/s, the Eq. (3a) threshold); otherwise
 (f_i(v_j), a_j) to all pairs measured so far, refit g, invert, repeat until the budget of
 evaluations is spent. The returned map is the best one *measured* (smallest max error), never an
 unevaluated one. `evaluate_speeds(v_cmd (n,)) -> v_actual (n,)` is injected: a stand-in S-curve in
-the tests, `env_speed_evaluator` (a stored K result in the real environment) for real runs.
+the tests, `experiments.policies.env_speed_evaluator` (a stored K result in the real environment)
+for real runs.
 
-The CMA-ES refinement of K and f together (`KFMap`, `refine_problem`, `refine`) runs through
+The CMA-ES refinement of K and f together (`KFMap`, `refine_problem`; `experiments.policies.refine`) runs through
 `optim.search.Search` like the K search: z = [offset of K (2n), offset of f's (y0, theta)],
 scored by Eq. (3) on the K search's acc/dec schedules plus constant-speed "hold" schedules at a few
 speeds (where f matters most). JSON form: `to_dict` / `save` / `load` (named: kind, form, knots,
@@ -318,116 +319,7 @@ def load(path: str | Path) -> SpeedMap:
     return from_dict(d, str(p))
 
 
-# ---------------------------------------------------------------- a stored result as a policy
-@dataclasses.dataclass
-class FinalPolicy:
-    """What a result folder holds as the final controller (host side).
-
-    kind: "w" (one speed, ConstantW), "K" or "dc" (K policy; dc: with the stored Δc);
-    base: an object with `.w(v)`; dc_si (5,) SI; smap: a speed map or None; v_speeds: the speeds the
-    result was made for (w: its v_tgt; K, dc: its schedules' targets); cfg: the result's Config.
-    """
-
-    kind: str
-    base: Any
-    dc_si: np.ndarray
-    smap: SpeedMap | None
-    v_speeds: tuple[float, ...]
-    cfg: Any
-    source: str
-
-    @property
-    def policy(self):
-        """`.w(v)`: the controller's w at target speed v (at f(v) with a speed map)."""
-        return self.base if self.smap is None else MappedPolicy(policy=self.base, smap=self.smap)
-
-    def describe(self) -> dict:
-        from optim import maps
-        return {"result": self.source, "kind": self.kind, "speedmap": self.smap is not None,
-                "dc": maps.dc_to_dict(self.dc_si, [])["dc"]}
-
-
-def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, dc: str | Path | None = None,
-                use_dc: bool = True) -> FinalPolicy:
-    """The final policy of a result folder of `neuromech run`.
-
-    w result (one speed): best_w.json; K result: best_K.json; dc result: the K of its init.K with
-    best_dc.json. speedmap: a path, None (RESULT/speedmap.json if present) or False (none);
-    dc: a best_dc.json to use instead (K results); use_dc=False drops Δc. ValueError for what
-    cannot be a final policy (a sweep of several speeds, a missing file).
-    """
-    from experiments import config as config_mod
-    from experiments import runner
-    from optim import maps
-
-    res = Path(result)
-    res = res.parent if res.is_file() else res
-    resolved = res / "config.resolved.json"
-    if not resolved.is_file():
-        raise ValueError(f"{res} holds no config.resolved.json (not a result folder of `neuromech run`)")
-    cfg = config_mod.validate(json.loads(resolved.read_text()), resolved)
-    space, names = runner.w_table()
-    dc_si = np.zeros(5, np.float32)
-    if cfg.search == "w":
-        if cfg.n_search != 1:
-            raise ValueError(f"{res}: a w result of {cfg.n_search} speeds has no single final policy; use one "
-                             "speed's folder, or a K result")
-        if speedmap not in (None, False):
-            raise ValueError("a speed map applies to a K policy, not to a one-speed w result")
-        base, speeds, smap = ConstantW(w0=jnp.asarray(runner.load_w(res / "best_w.json"))), cfg.speeds, None
-    else:
-        kfile = res / "best_K.json" if cfg.search == "K" else Path(cfg.init.K)
-        if not kfile.is_file():
-            raise ValueError(f"{res}: the K policy file {kfile} is missing")
-        base = maps.k_from_dict(json.loads(kfile.read_text()), space, names)
-        speeds = tuple(sorted({v for s in cfg.schedule for v in s.v_tgt}))
-        dfile = Path(dc) if dc is not None else (res / "best_dc.json" if cfg.search == "dc" else None)
-        if dfile is not None and use_dc:
-            dc_si = maps.dc_from_dict(json.loads(dfile.read_text()))
-        if speedmap is False:
-            smap = None
-        elif speedmap is None:
-            smap = load(res / "speedmap.json") if (res / "speedmap.json").is_file() else None
-        else:
-            smap = load(speedmap)
-    return FinalPolicy(kind=cfg.search, base=base, dc_si=np.asarray(dc_si, np.float32), smap=smap,
-                       v_speeds=tuple(speeds), cfg=cfg, source=str(res))
-
-
-# ---------------------------------------------------------------- the real environment
-def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim: float = 10.0,
-                            settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
-                            rough_start: float = 10.0, name: str = "speeds", backend: str | None = None):
-    """(run, cfg): run(w (S, 64), dc (S, 5)) -> Measures (S, n_seeds), jitted, compiled once.
-
-    One constant-target rollout per target speed and terrain seed (`experiments.runner.build_evaluate`
-    of a one-segment config with these targets); scenario S has v_tgt = targets[S] (what Δc and the
-    measures compare with); the w rows are the caller's (e.g. the K policy at f(v)). backend: the
-    config's physics backend (None: the config default; pass the result's own).
-    """
-    from experiments import config as config_mod
-    from experiments import runner
-
-    data = {"name": name, "search": "w", "generations": 0, "v_tgt": [float(v) for v in targets], "dt": dt,
-            "t_sim": t_sim, "settle": settle,
-            "terrain": {"kind": terrain, "seeds": [int(s) for s in seeds], "rough_start": rough_start}}
-    if backend is not None:
-        data["backend"] = backend
-    cfg = config_mod.validate(data, f"<{name}>")
-    ev, C, _ = runner.build_evaluate(cfg)
-    S = len(cfg.speeds)
-    n_per = C // S
-
-    @jax.jit
-    def run(w, dc):
-        wc = jnp.repeat(jnp.asarray(w, jnp.float32), n_per, axis=0)[None, :, None, :]
-        dcc = jnp.repeat(jnp.asarray(dc, jnp.float32), n_per, axis=0)[None]
-        m = ev(wc, dcc)
-        return jax.tree.map(lambda x: x[0].reshape((S, n_per) + x.shape[2:]), m)
-
-    return run, cfg
-
-
+# ---------------------------------------------------------------- steady speed of measured rollouts
 def steady_speed(m, th=None) -> np.ndarray:
     """(S,) mean v_avg over the seeds of each row of Measures (S, n_seeds); NaN unless every seed ran
     steadily (Eq. (2) branch success/steady under thresholds `th`)."""
@@ -437,39 +329,6 @@ def steady_speed(m, th=None) -> np.ndarray:
     v = np.asarray(m.v_avg)[..., 0].astype(np.float64)
     ok = np.all(branch <= costs.STEADY, axis=1)
     return np.where(ok, v.mean(axis=1), np.nan)
-
-
-def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_TARGETS, *, t_sim: float = 10.0,
-                        settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
-                        use_dc: bool = False, log: Callable[[str], None] | None = None):
-    """(evaluate_speeds, FinalPolicy) for `calibrate` from a stored K (or dc) result.
-
-    evaluate_speeds(v_cmd (n,)) runs w = K(v_cmd[j]) (the stored policy WITHOUT its speed map) on a
-    constant-target rollout per targets[j] and seed, returns the steady speed (NaN: no steady run on
-    some seed). CHOICE: Δc is left out by default (use_dc=False): the map corrects the policy's
-    steady speeds, which is what Fig. 4a shows; with Δc the strategies also act on v_tgt - v_step.
-    """
-    from optim import costs
-    fp = load_policy(result, speedmap=False, use_dc=use_dc)
-    if fp.kind == "w":
-        raise ValueError("a speed map needs a K policy (a K or dc result), not a one-speed w result")
-    cfg = fp.cfg
-    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
-                          v_tol=cfg.v_tol)
-    run, _ = constant_speed_rollouts(targets, dt=cfg.dt, t_sim=t_sim, settle=settle, terrain=terrain, seeds=seeds,
-                                     rough_start=cfg.terrain.rough_start, name="speedmap",
-                                     backend=getattr(cfg, "backend", None))
-    wv = jax.jit(jax.vmap(fp.base.w))
-    n = len(targets)
-    dc = np.broadcast_to(fp.dc_si, (n, 5))
-
-    def evaluate_speeds(v_cmd):
-        c = np.asarray(v_cmd, np.float32).reshape(-1)
-        if c.size != n:
-            raise ValueError(f"this evaluator runs {n} speeds, got {c.size} commands")
-        return steady_speed(run(wv(jnp.asarray(c)), dc), th)
-
-    return evaluate_speeds, fp
 
 
 # ---------------------------------------------------------------- CMA-ES over K and f together
@@ -504,24 +363,9 @@ class KFMap:
         return jax.vmap(lambda v: pol.w(f(v)))(v_seg), self.dc
 
 
-def refine_config(cfg, hold_speeds: Sequence[float] = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9), name: str | None = None):
-    """A K-search config: `cfg`'s schedules (acc, dec) plus one constant "hold" schedule [v, v] per
-    hold speed (same switch time), so Eq. (3) also scores the steady speed at each of them."""
-    from experiments import config as config_mod
-    if cfg.search == "w" or not cfg.schedule:
-        raise ValueError("refinement needs a K or dc result (its schedules)")
-    n_seg = len(cfg.schedule[0].v_tgt)
-    t_sw = list(cfg.schedule[0].t_switch)
-    holds = [{"label": f"hold{v:.2f}", "v_tgt": [float(v)] * n_seg, "t_switch": t_sw} for v in hold_speeds]
-    d = cfg.model_dump(mode="json")
-    d.update(name=name or f"{cfg.name}_Kf", search="K", dc=None, init={**d["init"], "dc": None},
-             schedule=list(d["schedule"]) + holds)
-    return config_mod.validate(d, "<refine>")
-
-
-def refine_problem(fp: FinalPolicy, sc, cfg):
-    """The Problem of a joint K + f search from the final policy `fp` (its K, its speed map or the
-    identity, its Δc), on the scenarios `sc` of `refine_config(...)` with its weights and thresholds."""
+def refine_problem(fp, sc, cfg):
+    """The Problem of a joint K + f search from the final policy `fp` (`experiments.policies.FinalPolicy`:
+    its K, its speed map or the identity, its Δc), on the scenarios `sc` of `refine_config(...)` with its weights and thresholds."""
     from optim import costs, maps
     from optim.search import Problem
     smap = fp.smap if fp.smap is not None else SpeedMap.identity()
@@ -530,39 +374,3 @@ def refine_problem(fp: FinalPolicy, sc, cfg):
                           v_tol=cfg.v_tol)
     return Problem(pmap=pm, sc=sc, weight=jnp.asarray(cfg.cost_weights(), jnp.float32), kind="change",
                    th=th).check()
-
-
-def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: str | Path | None | bool = None,
-           population: int = 16, sigma0: float = 0.01,
-           seed: int = 0, hold_speeds: Sequence[float] = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9),
-           log: Callable[[str], None] | None = None) -> dict:
-    """CMA-ES over K and f together (real environment); writes out/best_K.json, out/speedmap.json."""
-    from experiments import runner
-    from optim import checkpoint, costs, maps
-    from optim.search import Search
-
-    fp = load_policy(result, speedmap=speedmap)
-    if fp.kind == "w":
-        raise ValueError("refinement needs a K or dc result")
-    cfg = refine_config(fp.cfg, hold_speeds)
-    evaluate, _, sc = runner.build_evaluate(cfg)
-    problem = refine_problem(fp, sc, cfg)
-    search = Search(problem, evaluate, population=population, sigma0=sigma0, seed=seed,
-                    algorithm="Sep_CMA_ES")
-
-    def on_gen(g, st, lg, s):
-        if log is not None:
-            log(f"[refine] gen {g + 1}/{generations} best {float(lg.best[0]):.4g} "
-                f"best-so-far {float(lg.best_so_far[0]):.4g} ({s:.0f}s)")
-
-    st = jax.device_get(search.run(search.init(), 0, generations, on_gen))
-    km = maps.unstack(problem.pmap, 0)
-    z = jnp.asarray(st.best_z[0])
-    _, names = runner.w_table()
-    meta = {"refined_from": fp.source, "generations": generations, "best_J": float(st.best_J[0]),
-            "branch": costs.BRANCH_NAMES[int(st.best_branch[0])]}
-    out = Path(out)
-    checkpoint.write_atomic(out / "config.resolved.json", cfg.model_dump_json(indent=2) + "\n")
-    checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(km.policy(z), names), "meta": meta})
-    save(out / "speedmap.json", km.speedmap(z), meta)
-    return meta
