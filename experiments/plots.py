@@ -6,8 +6,10 @@ Figures land next to the result: `RESULT/fig3.png`, `fig3.svg`, ... (docs/figure
 
   Fig. 3  gait cycle of the right leg (trunk lean, hip / knee / ankle angles, joint torques, vertical
           ground force), mean +- sd over the cycles inside each rollout's first v_avg window.
-  Fig. 4  (a) commanded vs actual speed, (b) step length vs actual speed, from a w sweep's
-          `sweep.json` + `best_measures.json` (no simulation).
+  Fig. 4  (a) commanded vs actual speed, (b) step length vs actual speed. A w result: its
+          `sweep.json` + `best_measures.json` (no simulation). A K or dc result: the K policy run at
+          constant commands (`RESULT/kcurve.json`, recorded on first use; with the stored speed map
+          too, if any), beside the w results its K was fitted to (its config's init.w_sweep).
   Fig. 5  speed over time through a speed change (rollouts with 2 target segments): v_step, v_tgt.
   Fig. 6  tracking (rollouts with 3 or more target segments): v_step vs v_tgt.
 
@@ -46,6 +48,9 @@ FIGS = (3, 4, 5, 6)
 TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "grf", "stim", "act", "f_mtu", "vx", "v_step", "v_tgt",
                "phase", "done")
 STEADY_BRANCHES = ("success", "steady")
+KCURVE_FILE = "kcurve.json"
+KCURVE_SPEEDS = tuple(round(2.0 + 0.1 * k, 6) for k in range(26))  # m/s, 2.0 ... 4.5 (the w_sweep range)
+KCURVE_T_SIM, KCURVE_SETTLE = 10.0, 4.0  # s: as the w searches (v_avg over [4, 10] s)
 
 Progress = Callable[[str], None]
 
@@ -74,7 +79,7 @@ def source_hash(res: Path) -> str:
     (and a dc result's fixed K). A trajectory.npz with another hash is stale."""
     res = Path(res)
     files = ([res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json"]
-             + sorted(res.glob("best_dc*.json")))
+             + sorted(res.glob("best_dc*.json")) + [res / "speedmap.json"])
     try:
         k = json.loads((res / "config.resolved.json").read_text()).get("init", {}).get("K")
         if k and any(res.glob("best_dc*.json")):
@@ -438,23 +443,102 @@ def _sweep_rows(res: Path) -> list[dict] | None:
     return rows
 
 
-def fig4(res: Path, progress: Progress = _say):
-    """Paper Fig. 4 from a w-sweep result (sweep.json + best_measures.json); None if it has none.
+def policy_rows(m, v_tgt: Sequence[float], th) -> list[dict]:
+    """Fig. 4 rows of constant-command rollouts, Measures m (S, n_seeds): mean v_avg and step length
+    over the seeds, and the branch ('steady' only if every seed ran steadily; else the worst seed's)."""
+    import jax
+
+    from optim import costs
+    b = np.asarray(jax.vmap(jax.vmap(lambda mm: costs.branch_w(mm, th)))(m))
+    va = np.asarray(m.v_avg)[..., 0].astype(np.float64)
+    sl = np.asarray(m.step_len_mean)[..., 0].astype(np.float64)
+    return [{"v_tgt": float(v), "branch": costs.BRANCH_NAMES[int(b[i].max())], "v_avg": float(va[i].mean()),
+             "step_len": float(sl[i].mean())} for i, v in enumerate(v_tgt)]
+
+
+def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: Callable | None = None,
+                  progress: Progress = _say) -> dict:
+    """Run the K policy of a K or dc result at each constant command (without Δc: Fig. 4a is the
+    policy's steady speed), on the result's own course (first terrain seed), start speed and backend;
+    with its speed map too if it has one. Writes RESULT/kcurve.json; returns it.
+
+    rollouts(speeds, cfg) -> run(w (S, 64), dc (S, 5)) -> Measures (S, n): injected by tests; default
+    `experiments.policies.constant_speed_rollouts`."""
+    import jax
+    import jax.numpy as jnp
+
+    from experiments import policies
+    from optim import checkpoint, costs
+    fp = policies.load_policy(res, speedmap=None, use_dc=False)
+    if fp.kind == "w":
+        raise ValueError(f"{res}: a K curve needs a K or dc result")
+    cfg = fp.cfg
+    if rollouts is None:
+        def rollouts(v, c):
+            return policies.constant_speed_rollouts(
+                v, dt=c.dt, t_sim=KCURVE_T_SIM, settle=KCURVE_SETTLE, terrain=c.terrain.kind,
+                seeds=c.terrain.seeds[:1], rough_start=c.terrain.rough_start, name="kcurve", backend=c.backend,
+                start_speed=c.start_speed)[0]
+    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
+                          v_tol=cfg.v_tol)
+    v = jnp.asarray(speeds, jnp.float32)
+    run = rollouts([float(x) for x in speeds], cfg)
+    dc0 = np.zeros((len(speeds), 5), np.float32)
+    progress(f"kcurve: running the K policy of {res} at {len(speeds)} constant commands")
+    out = {"source_hash": source_hash(res), "speeds": [float(x) for x in speeds], "t_sim": KCURVE_T_SIM,
+           "settle": KCURVE_SETTLE, "K": policy_rows(run(np.asarray(jax.vmap(fp.base.w)(v)), dc0), speeds, th)}
+    if fp.smap is not None:
+        out["K_speedmap"] = policy_rows(run(np.asarray(jax.vmap(fp.policy.w)(v)), dc0), speeds, th)
+    checkpoint.write_json(res / KCURVE_FILE, out)
+    return out
+
+
+def kcurve_for(res: Path, record: bool | None = None, progress: Progress = _say) -> dict | None:
+    """RESULT/kcurve.json if current (record=None), else a new recording; record=False: never record."""
+    path = res / KCURVE_FILE
+    if record is not True and path.is_file():
+        d = json.loads(path.read_text())
+        if d.get("source_hash") == source_hash(res) or record is False:
+            return d
+        progress(f"{path} is stale; recording again")
+    if record is False:
+        return None
+    return record_kcurve(res, progress=progress)
+
+
+def _pooled_w_rows(folders) -> list[dict]:
+    rows = []
+    for f in ([folders] if isinstance(folders, str) else list(folders or ())):
+        rows += _sweep_rows(Path(f)) or []
+    return sorted(rows, key=lambda r: r["v_tgt"])
+
+
+def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
+    """Paper Fig. 4 of a w result (sweep.json + best_measures.json) or of a K / dc result (its K curve
+    and the w results it was fitted to); None if the result has neither.
 
     (a) actual speed v_avg (mean over terrain seeds) vs commanded v_tgt, (b) step length vs v_avg.
     Filled: searches that ended in steady running (branch success / steady); hollow grey: the others.
+    Black: the K policy at constant commands (paper's black line); red: K with the stored speed map.
     The human step lengths of the paper (Cavagna et al. 1988) are not drawn (no formula to state).
-    `fig.fig4_data` holds the rows plotted.
+    `fig.fig4_data` holds the w rows plotted, `fig.fig4_k` the K curve (or None).
     """
-    rows = _sweep_rows(Path(res))
-    if rows is None:
-        progress("fig4: skipped, the result has no sweep.json + best_measures.json (Fig. 4 needs a w sweep)")
+    res = Path(res)
+    rows, kc = _sweep_rows(res), None
+    if rows is None and (res / "config.resolved.json").is_file():
+        cfg = load_config(res)
+        if cfg.search in ("K", "dc"):
+            rows = _pooled_w_rows(cfg.init.w_sweep)
+            kc = kcurve_for(res, record=record, progress=progress)
+    if not rows and kc is None:
+        progress("fig4: skipped, the result has no sweep.json + best_measures.json and is no K result with a "
+                 "K curve (Fig. 4 needs a w sweep or a K policy)")
         return None
     steady = [r for r in rows if r["branch"] in STEADY_BRANCHES]
     other = [r for r in rows if r["branch"] not in STEADY_BRANCHES]
     fig = _figure(9, 4)
     ax_a, ax_b = fig.subplots(1, 2)
-    vt = np.array([r["v_tgt"] for r in rows])
+    vt = np.array([r["v_tgt"] for r in rows] + (kc["speeds"] if kc else []))
     lo, hi = float(vt.min()) - 0.2, float(vt.max()) + 0.2
     ax_a.plot([lo, hi], [lo, hi], color="0.6", ls="--", lw=1, label="v = v_tgt")
     if steady:
@@ -465,6 +549,13 @@ def fig4(res: Path, progress: Progress = _say):
     if other:
         ax_a.plot([r["v_tgt"] for r in other], [r["v_avg"] for r in other], "o", mfc="none", color="0.5",
                   ms=4, label="not steady", gid="fig4a_other")
+    for key, color, label in (("K", "k", "K policy"), ("K_speedmap", "C3", "K with speed map f")):
+        kr = [r for r in (kc or {}).get(key, []) if r["branch"] in STEADY_BRANCHES]
+        if kr:
+            ax_a.plot([r["v_tgt"] for r in kr], [r["v_avg"] for r in kr], "s-", color=color, ms=3, lw=1.2,
+                      label=label, gid=f"fig4a_{key}")
+            ax_b.plot([r["v_avg"] for r in kr], [r["step_len"] for r in kr], "s-", color=color, ms=3, lw=1.2,
+                      label=label, gid=f"fig4b_{key}")
     ax_a.set_xlabel("target speed v_tgt (m/s)")
     ax_a.set_ylabel("actual speed v_avg (m/s)")
     ax_a.set_title("(a) commanded vs actual speed", fontsize=10)
@@ -472,11 +563,11 @@ def fig4(res: Path, progress: Progress = _say):
     ax_b.set_xlabel("actual speed v_avg (m/s)")
     ax_b.set_ylabel("step length (m)")
     ax_b.set_title("(b) step length", fontsize=10)
-    if steady:
+    if steady or kc:
         ax_b.legend(fontsize=8)
     else:
         progress("fig4: no speed reached steady running; panel (b) is empty")
-    fig.fig4_data = rows
+    fig.fig4_data, fig.fig4_k = rows, kc
     return fig
 
 
@@ -540,7 +631,7 @@ def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | N
         raise ValueError(f"unknown figure(s) {bad}; choose from {list(FIGS)}")
     out: dict[int, list[Path]] = {}
     if 4 in figs:
-        f = fig4(res, progress)
+        f = fig4(res, progress, record=record)
         if f is not None:
             out[4] = _save(f, res, "fig4")
     need = [n for n in figs if n in (3, 5, 6)]

@@ -225,3 +225,70 @@ def test_record_result_stores_trajectory_of_replayed_best(tmp_path):
     msgs.clear()
     assert plots.plot_result(res, figs=(3, 5, 6), record=None, progress=msgs.append) == {}
     assert any(m.startswith("using ") for m in msgs) and not any("recording" in m for m in msgs)
+
+
+def _k_result(tmp_path: Path) -> Path:
+    """A K result folder (config.resolved.json, best_K.json) whose init.w_sweep is a synthetic sweep."""
+    from experiments import config, runner
+    from optim import maps
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    _sweep(sweep)
+    res = tmp_path / "K"
+    res.mkdir()
+    cfg = config.validate({"name": "k", "search": "K", "t_sim": 20.0, "start_speed": "v_tgt",
+                           "schedule": [{"label": "acc", "v_tgt": [2.4, 3.9], "t_switch": [10.0]}],
+                           "init": {"w_sweep": [str(sweep)]}}, "test")
+    (res / "config.resolved.json").write_text(cfg.model_dump_json())
+    space, names = runner.w_table()
+    pol = maps.k_from_w(space, [3.0], [runner.default_w()], 3.0)
+    (res / "best_K.json").write_text(json.dumps(maps.k_to_dict(pol, names)))
+    return res
+
+
+def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fitted_to(tmp_path):
+    import jax.numpy as jnp
+    from flax import struct
+
+    @struct.dataclass
+    class M:  # the measures the K curve reads, S speeds x 1 seed
+        fallen: object
+        x_fall: object
+        t_ds: object
+        v_avg: object
+        cost_of_transport: object
+        d_steady: object
+        t_reach: object
+        n_steps: object
+        step_len_mean: object
+
+    seen = {}
+
+    def rollouts(speeds, cfg):  # stand-in: runs 0.9 v + 0.3 (an S-curve's middle), falls above 4.0
+        seen["speeds"], seen["start_speed"] = speeds, cfg.start_speed
+        v = np.asarray(speeds, np.float32)[:, None]
+
+        def run(w, dc):
+            assert w.shape == (len(speeds), 64) and not np.any(dc)  # Fig. 4a is K alone, no Δc
+            S = len(speeds)
+            fell = v > 4.0
+            return M(fallen=jnp.asarray(fell), x_fall=jnp.full((S, 1), 30.0), t_ds=jnp.zeros((S, 1)),
+                     v_avg=jnp.asarray((0.9 * v + 0.3)[..., None]), cost_of_transport=jnp.full((S, 1), 5.0),
+                     d_steady=jnp.full((S, 1), 0.2), t_reach=jnp.zeros((S, 1, 1)), n_steps=jnp.full((S, 1), 30),
+                     step_len_mean=jnp.asarray((0.3 * v)[..., None]))
+        return run
+
+    res = _k_result(tmp_path)
+    kc = plots.record_kcurve(res, speeds=(2.4, 3.0, 4.2), rollouts=rollouts, progress=lambda m: None)
+    assert seen == {"speeds": [2.4, 3.0, 4.2], "start_speed": "v_tgt"}  # the result's own start
+    assert [r["branch"] for r in kc["K"]] == ["steady", "steady", "fall"] and "K_speedmap" not in kc
+    assert (res / plots.KCURVE_FILE).is_file()
+    fig = plots.fig4(res, progress=lambda m: None, record=False)  # reads the stored kcurve.json
+    lines = _lines(fig)
+    np.testing.assert_allclose(lines["fig4a_K"].get_xdata(), [2.4, 3.0])  # the fall is not drawn
+    np.testing.assert_allclose(lines["fig4a_K"].get_ydata(), [0.9 * 2.4 + 0.3, 0.9 * 3.0 + 0.3], rtol=1e-6)
+    np.testing.assert_allclose(lines["fig4b_K"].get_ydata(), [0.72, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(lines["fig4a_steady"].get_xdata(), [2.4, 3.6])  # the sweep it was fitted to
+    # a changed policy makes the stored curve stale: record=False keeps it, None would re-record
+    (res / "best_K.json").write_text((res / "best_K.json").read_text().replace('"kind"', '"kind" ', 1))
+    assert json.loads((res / plots.KCURVE_FILE).read_text())["source_hash"] != plots.source_hash(res)
