@@ -62,15 +62,16 @@ class Trajectory:
 
 
 def record(ec: step_mod.EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario, n_steps: int, stride: int,
-           pose: step_mod.Pose = step_mod.Pose()) -> tuple[Trajectory, Measures]:
-    """A recording rollout: every `stride`-th step's signals (n_steps must be a multiple of stride)."""
+           pose: step_mod.Pose = step_mod.Pose(), vx=None) -> tuple[Trajectory, Measures]:
+    """A recording rollout: every `stride`-th step's signals (n_steps must be a multiple of stride).
+    vx (m/s, may be traced): the start speed, as `envs.step.reset`."""
     from envs import physics
     from envs.scenario import target_speed
     from neuromech import delay, muscles
 
     if n_steps % stride:
         raise ValueError(f"n_steps = {n_steps} is not a multiple of stride = {stride}")
-    s0 = step_mod.reset(ec, sc, pose)
+    s0 = step_mod.reset(ec, sc, pose, vx=vx)
 
     def sample(s):
         ps = s.phys

@@ -31,6 +31,7 @@ HISTORY_COLUMNS = ("generation", "search", "v_tgt", "best_J", "mean_J", "sigma",
                    "n_success", "n_steady", "n_double_stance", "n_non_steady", "n_fall")
 # keys that may differ between a checkpointed run and its --resume
 RESUMABLE_CHANGES = ("generations", "description", "checkpoint_every", "keep_checkpoints")
+EXIT_STOPPED = 3  # `run --max-minutes` stopped before the last generation (checkpointed; --resume continues)
 
 
 def _err(msg: str) -> None:
@@ -52,6 +53,14 @@ def _history_csv(rows: list[list]) -> str:
     w.writerow(HISTORY_COLUMNS)
     w.writerows(rows)
     return buf.getvalue()
+
+
+def _typical_generation(history: list[list]) -> float | None:
+    """Median seconds between consecutive generations in stored history rows (column 7 = wall_s)."""
+    walls = {int(r[0]): float(r[7]) for r in history}
+    d = np.diff([walls[g] for g in sorted(walls)])
+    d = d[d > 0]
+    return float(np.median(d)) if d.size else None
 
 
 def _search_label(cfg, i: int) -> str:
@@ -84,7 +93,9 @@ def cmd_run(args) -> int:
         _err(f"{ck} holds checkpoints; pass --resume to continue, or choose another --out")
         return 2
     if args.resume and resolved_path.is_file():
-        old = json.loads(resolved_path.read_text())
+        # the old file through today's schema: keys added since it was written take their defaults
+        # (a default is chosen so that it reproduces the old behaviour)
+        old = json.loads(config_mod.validate(json.loads(resolved_path.read_text()), resolved_path).model_dump_json())
         new = json.loads(cfg.model_dump_json())
         diff = sorted(k for k in set(old) | set(new) if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k))
         if diff:
@@ -114,15 +125,19 @@ def cmd_run(args) -> int:
     budget_s = None if args.max_minutes is None else 60.0 * args.max_minutes
     t_start = time.perf_counter() - elapsed0
     gen_times: list[float] = []
+    resumed_typical = _typical_generation(history)  # before this process's first (compiling) generation
+    last_save_s, stopped = [0.0], []
 
     def save(g_done: int, st) -> None:
-        elapsed = time.perf_counter() - t_start
+        t0 = time.perf_counter()
+        elapsed = t0 - t_start
         checkpoint.save(ck, g_done, st, search.k_run, {"history": history, "elapsed_s": elapsed,
                                                         "config": cfg.name}, keep=cfg.keep_checkpoints)
         st_host = jax.device_get(st)
         runner.export(out, cfg, problem, st_host.best_z, st_host.best_J, st_host.best_branch, st_host.best_m,
                       g_done)
         checkpoint.write_atomic(out / "history.csv", _history_csv(history))
+        last_save_s[0] = time.perf_counter() - t0
 
     def on_generation(g, st, log, seconds):
         gen_times.append(seconds)
@@ -131,19 +146,23 @@ def cmd_run(args) -> int:
             history.append([g, i, _search_label(cfg, i), float(log.best[i]), float(log.mean[i]),
                             float(log.sigma[i]), float(log.best_so_far[i]), round(wall, 3),
                             *[int(c) for c in log.branches[i]]])
-        typical = float(np.median(gen_times[1:])) if len(gen_times) > 1 else seconds  # skip the compile
+        typical = (float(np.median(gen_times[1:])) if len(gen_times) > 1  # skip the compile
+                   else resumed_typical if resumed_typical is not None else seconds)
         br = np.sum(np.asarray(log.branches), axis=0)
         print(f"[{cfg.name}] gen {g + 1}/{G}  best {float(np.min(log.best)):.4g}  "
               f"mean {float(np.mean(log.mean)):.4g}  sigma {float(np.mean(log.sigma)):.3g}  "
               f"best-so-far {float(np.min(log.best_so_far)):.4g}  "
               f"[ok {br[0]} run {br[1]} ds {br[2]} unst {br[3]} fall {br[4]}]  "
               f"elapsed {_fmt_time(wall)}  ETA {_fmt_time(typical * (G - g - 1))}", file=sys.stderr, flush=True)
-        out_of_time = budget_s is not None and time.perf_counter() - t_process + typical > budget_s
+        # the next generation and the checkpoint after it must both end inside the budget
+        out_of_time = (budget_s is not None and g + 1 < G
+                       and time.perf_counter() - t_process + typical + last_save_s[0] > budget_s)
         if (g + 1) % cfg.checkpoint_every == 0 or g + 1 == G or out_of_time:
             save(g + 1, st)
-        if out_of_time and g + 1 < G:
+        if out_of_time:
             _err(f"[{cfg.name}] --max-minutes {args.max_minutes:g}: stopping after generation {g + 1} "
                  f"(checkpointed); `--resume` continues it")
+            stopped.append(g + 1)
             return True
         return False
 
@@ -158,6 +177,10 @@ def cmd_run(args) -> int:
         _err(f"[{cfg.name}] already at generation {g0} >= {G}; nothing to run (raise --generations)")
         return 0
     search.run(state, g0, G, on_generation)
+    if stopped:
+        _err(f"[{cfg.name}] stopped at generation {stopped[0]} of {G} (exit status {EXIT_STOPPED}); results so far "
+             f"in {out}")
+        return EXIT_STOPPED
     _err(f"[{cfg.name}] done: results in {out}")
     return 0
 
@@ -223,8 +246,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default results/<name>)")
     r.add_argument("--generations", type=int, help="override the config's generations")
     r.add_argument("--population", type=int, help="override the config's population")
-    r.add_argument("--max-minutes", type=float, help="stop (checkpointed, resumable) before this many minutes "
-                   "of wall time have passed")
+    r.add_argument("--max-minutes", type=float, help="stop (checkpointed, resumable; exit status 3) before this "
+                   "many minutes of wall time have passed")
     r.add_argument("--devices", type=int, help="score the population on the first N devices (default: all "
                    "visible; 1 = one device; same result on any N, docs/sharding.md)")
     r.set_defaults(func=cmd_run)

@@ -90,7 +90,7 @@ class Init(_Model):
 
     w: str | None = None
     K: str | None = None
-    w_sweep: str | tuple[str, ...] | None = None  # one folder, or several whose speeds are pooled
+    w_sweep: str | Annotated[tuple[str, ...], Field(min_length=1)] | None = None  # one folder, or several (pooled)
     dc: str | None = None
 
     @pydantic.model_validator(mode="after")
@@ -191,7 +191,7 @@ class Config(_Model):
     # CHOICE (the paper does not say): the forward speed of the mid-flight running start. None: the
     # pose's 3.0 m/s (envs.step.Pose; None, not 3.0, so resolved configs of earlier runs still match);
     # "v_tgt": each rollout starts at its first segment's target speed (a sweep away from 3.0 m/s)
-    start_speed: Speed | Literal["v_tgt"] | None = None
+    start_speed: Annotated[float, Field(gt=0.0, lt=10.0, strict=True)] | Literal["v_tgt"] | None = None
     schedule: tuple[Schedule, ...] = Field((), max_length=64)  # K and dc searches
     terrain: Terrain = Terrain()
     init: Init = Init()

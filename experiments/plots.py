@@ -74,12 +74,13 @@ def load_config(res: Path):
     return config_mod.validate(json.loads(resolved.read_text()), resolved)
 
 
-def source_hash(res: Path) -> str:
+def source_hash(res: Path, speedmap: bool = False) -> str:
     """sha256 over the files a recording depends on: the resolved config and the stored best parameters
-    (and a dc result's fixed K). A trajectory.npz with another hash is stale."""
+    (and a dc result's fixed K; with `speedmap`, its speed map: what kcurve.json runs, not what a
+    trajectory records). A trajectory.npz or kcurve.json with another hash is stale."""
     res = Path(res)
     files = ([res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json"]
-             + sorted(res.glob("best_dc*.json")) + [res / "speedmap.json"])
+             + sorted(res.glob("best_dc*.json")) + ([res / "speedmap.json"] if speedmap else []))
     try:
         k = json.loads((res / "config.resolved.json").read_text()).get("init", {}).get("K")
         if k and any(res.glob("best_dc*.json")):
@@ -95,7 +96,8 @@ def source_hash(res: Path) -> str:
 
 def _pick(cfg, searches: Sequence[int] | None, speeds: Sequence[float] | None) -> list[tuple[int, int]]:
     """(search i, scenario j) pairs to record: the first terrain seed of every schedule of the chosen
-    searches. Default searches: all if at most 3, else the steady ones nearest to FIG3_SPEEDS."""
+    searches. Default searches: all if at most 3; else, of a w sweep, those nearest to FIG3_SPEEDS, and of
+    a dc table (`[dc] separately`), the searches of its last strategy (C5, the paper's Fig. 5)."""
     specs = cfg.scenario_specs()
     n_search = len(specs)
     if searches is None:
@@ -103,8 +105,11 @@ def _pick(cfg, searches: Sequence[int] | None, speeds: Sequence[float] | None) -
             searches = sorted({min(range(n_search), key=lambda i: abs(cfg.speeds[i] - v)) for v in speeds})
         elif n_search <= 3:
             searches = list(range(n_search))
-        else:
+        elif cfg.search == "w":
             searches = sorted({min(range(n_search), key=lambda i: abs(cfg.speeds[i] - v)) for v in FIG3_SPEEDS})
+        else:
+            groups = cfg.dc_groups()
+            searches = [i for i, (strat, _) in enumerate(groups) if strat == groups[-1][0]]
     bad = [i for i in searches if not 0 <= i < n_search]
     if bad:
         raise ValueError(f"search indices {bad} out of range 0..{n_search - 1}")
@@ -139,8 +144,8 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
                   save: bool = True, progress: Progress = _say) -> dict:
     """Re-simulate a result's stored best and record it (`envs.rollout.record`, every `stride`-th step).
 
-    Rebuilds the scenarios from `config.resolved.json` (`cfg.scenario_specs()`, `envs.scenario.make`)
-    and the parameters exactly as `neuromech replay` does (`runner.result_maps`, z = 0). One rollout per
+    Rebuilds the scenarios from `config.resolved.json` (`cfg.scenario_specs()`, `runner.make_scenario`:
+    pushes and start speed as in the search) and the parameters exactly as `neuromech replay` does (`runner.result_maps`, z = 0). One rollout per
     schedule of each chosen search (first terrain seed), all in one vmapped recording (its scans compile).
     t_sim (s) overrides the config's rollout length. Writes `RESULT/trajectory.npz` if `save`; returns
     its arrays (`load_trajectory` format).
@@ -148,7 +153,7 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
     import jax
     import jax.numpy as jnp
 
-    from envs import rollout, scenario, step
+    from envs import rollout, step
     from experiments import config as config_mod
     from experiments import runner
     from optim import maps
@@ -169,9 +174,9 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
     progress(f"[{cfg.name}] recording {len(chosen)} rollout(s) {', '.join(labels)}: {n_steps * cfg.dt:g} s at "
              f"dt {cfg.dt * 1e3:g} ms ({n_steps} steps, every {stride}th kept)")
 
-    made = [scenario.make(s.v_tgt, s.seg_start, t_end=s.t_end, settle=s.settle, rough_seed=s.rough_seed,
-                          rough_start=s.rough_start) for s in chosen]
+    made = [runner.make_scenario(s) for s in chosen]  # as the search built them: pushes included
     sc = jax.tree.map(lambda *x: jnp.stack(x), *made)
+    v0 = jnp.asarray([s.v_start for s in chosen], jnp.float32)  # and the same start speed
     pmap = runner.result_maps(cfg, res)
     ws, dcs = [], []
     for (i, _), m_sc in zip(pairs, made):
@@ -185,10 +190,10 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
         w = w[:, 0]  # one w (64,) per rollout, as runner.build_evaluate
     ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend)
     # not jitted as a whole: envs.step.reset builds the pose with NumPy (untraceable); the scans compile
-    f = jax.vmap(lambda w1, dc1, sc1: rollout.record(ec, w1, dc1, sc1, n_steps, stride))
+    f = jax.vmap(lambda w1, dc1, sc1, v1: rollout.record(ec, w1, dc1, sc1, n_steps, stride, vx=v1))
     t0 = time.perf_counter()
     with _Heartbeat("compiling and simulating", progress):
-        traj, meas = jax.block_until_ready(f(w, dc, sc))
+        traj, meas = jax.block_until_ready(f(w, dc, sc, v0))
     progress(f"[{cfg.name}] recorded in {time.perf_counter() - t0:.1f} s (compile included)")
 
     data = {k: np.asarray(getattr(traj, k)) for k in TRAJ_FIELDS}
@@ -485,7 +490,7 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
     run = rollouts([float(x) for x in speeds], cfg)
     dc0 = np.zeros((len(speeds), 5), np.float32)
     progress(f"kcurve: running the K policy of {res} at {len(speeds)} constant commands")
-    out = {"source_hash": source_hash(res), "speeds": [float(x) for x in speeds], "t_sim": KCURVE_T_SIM,
+    out = {"source_hash": source_hash(res, speedmap=True), "speeds": [float(x) for x in speeds], "t_sim": KCURVE_T_SIM,
            "settle": KCURVE_SETTLE, "K": policy_rows(run(np.asarray(jax.vmap(fp.base.w)(v)), dc0), speeds, th)}
     if fp.smap is not None:
         out["K_speedmap"] = policy_rows(run(np.asarray(jax.vmap(fp.policy.w)(v)), dc0), speeds, th)
@@ -498,7 +503,7 @@ def kcurve_for(res: Path, record: bool | None = None, progress: Progress = _say)
     path = res / KCURVE_FILE
     if record is not True and path.is_file():
         d = json.loads(path.read_text())
-        if d.get("source_hash") == source_hash(res) or record is False:
+        if d.get("source_hash") == source_hash(res, speedmap=True) or record is False:
             return d
         progress(f"{path} is stale; recording again")
     if record is False:
@@ -538,7 +543,7 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     other = [r for r in rows if r["branch"] not in STEADY_BRANCHES]
     fig = _figure(9, 4)
     ax_a, ax_b = fig.subplots(1, 2)
-    vt = np.array([r["v_tgt"] for r in rows] + (kc["speeds"] if kc else []))
+    vt = np.array([r["v_tgt"] for r in rows] + list((kc or {}).get("speeds", [])) or [3.0])
     lo, hi = float(vt.min()) - 0.2, float(vt.max()) + 0.2
     ax_a.plot([lo, hi], [lo, hi], color="0.6", ls="--", lw=1, label="v = v_tgt")
     if steady:
@@ -563,7 +568,7 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     ax_b.set_xlabel("actual speed v_avg (m/s)")
     ax_b.set_ylabel("step length (m)")
     ax_b.set_title("(b) step length", fontsize=10)
-    if steady or kc:
+    if ax_b.get_lines():
         ax_b.legend(fontsize=8)
     else:
         progress("fig4: no speed reached steady running; panel (b) is empty")

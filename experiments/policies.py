@@ -84,7 +84,11 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
             raise ValueError(f"{res}: the K policy file {kfile} is missing")
         base = maps.k_from_dict(json.loads(kfile.read_text()), space, names)
         speeds = tuple(sorted({v for s in cfg.schedule for v in s.v_tgt}))
-        dfile = Path(dc) if dc is not None else (res / "best_dc.json" if cfg.search == "dc" else None)
+        if dc is None and cfg.search == "dc" and cfg.n_search > 1 and use_dc:
+            files = ", ".join(sorted(p.name for p in res.glob("best_dc_*.json")))
+            raise ValueError(f"{res} holds {cfg.n_search} dc searches ([dc] separately: {files}); pick one with "
+                             "--dc FILE, or leave Δc out (--no-dc)")
+        dfile = Path(dc) if dc is not None else (res / runner.dc_file(cfg, 0) if cfg.search == "dc" else None)
         if dfile is not None and use_dc:
             dc_si = maps.dc_from_dict(json.loads(dfile.read_text()))
         if speedmap is False:

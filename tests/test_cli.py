@@ -85,10 +85,16 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
     r = neuromech("run", "smoke", "--out", str(out))
     assert r.returncode == 2 and "--resume" in r.stderr
 
+    # a run written before a config key existed (here start_speed) still resumes: the key's default
+    # reproduces the old behaviour
+    resolved = json.loads((out / "config.resolved.json").read_text())
+    del resolved["start_speed"]
+    (out / "config.resolved.json").write_text(json.dumps(resolved))
     # resume toward 4 generations under a wall-clock budget already spent: exactly one generation runs,
     # is checkpointed, and the run says how to continue; the first two rows are kept as they were
     r = neuromech("run", "smoke", "--out", str(out), "--resume", "--generations", "4", "--max-minutes", "0.001")
-    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.returncode == 3, r.stderr[-3000:]  # stopped, not done: a wrapper can tell
+    assert "stopped at generation 3 of 4" in r.stderr and "done:" not in r.stderr
     assert "resuming smoke from generation 2" in r.stderr and "gen 3/4" in r.stderr and "gen 4/4" not in r.stderr
     assert "stopping after generation 3 (checkpointed)" in r.stderr
     assert sorted(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())[-1] == 3

@@ -212,6 +212,8 @@ def test_trajectory_npz_roundtrip_keeps_arrays_and_meta(tmp_path):
 def test_record_result_stores_trajectory_of_replayed_best(tmp_path):
     """The real path: config.resolved.json + best_w.json -> envs.rollout.record -> trajectory.npz."""
     res = make_result(tmp_path)
+    resolved = json.loads((res / "config.resolved.json").read_text())
+    (res / "config.resolved.json").write_text(json.dumps({**resolved, "start_speed": 2.8}))
     msgs = []
     d = plots.record_result(res, t_sim=0.05, stride=10, progress=msgs.append)
     e = plots.load_trajectory(res / plots.TRAJ_FILE)
@@ -220,6 +222,7 @@ def test_record_result_stores_trajectory_of_replayed_best(tmp_path):
     assert e["meta"]["source_hash"] == plots.source_hash(res) and e["meta"]["stride"] == 10
     np.testing.assert_array_equal(e["qpos"], d["qpos"])
     assert np.all(np.isfinite(e["qpos"])) and np.all(e["v_tgt"] == np.float32(3.0))
+    assert abs(float(e["qvel"][0, 0, 0]) - 2.8) < 0.05  # the search's start speed, 5 ms into the flight phase
     assert any("recording 1 rollout(s) v3.00" in m for m in msgs)
     # the stored file is used as is (no second simulation): fig5/6 have no speed change, fig3 no cycle
     msgs.clear()
@@ -291,4 +294,23 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
     np.testing.assert_allclose(lines["fig4a_steady"].get_xdata(), [2.4, 3.6])  # the sweep it was fitted to
     # a changed policy makes the stored curve stale: record=False keeps it, None would re-record
     (res / "best_K.json").write_text((res / "best_K.json").read_text().replace('"kind"', '"kind" ', 1))
-    assert json.loads((res / plots.KCURVE_FILE).read_text())["source_hash"] != plots.source_hash(res)
+    assert json.loads((res / plots.KCURVE_FILE).read_text())["source_hash"] != plots.source_hash(res, speedmap=True)
+    # a speed map makes the K curve stale (it draws K o f too), but not a trajectory (which never uses it)
+    before = plots.source_hash(res), plots.source_hash(res, speedmap=True)
+    (res / "speedmap.json").write_text("{}")
+    assert plots.source_hash(res) == before[0] and plots.source_hash(res, speedmap=True) != before[1]
+
+
+def test_a_dc_table_records_its_last_strategy_and_names_its_files_when_asked_for_one_policy(tmp_path):
+    from experiments import config, policies
+    cfg = config.load("dc_table")
+    assert [cfg.search_label(i) for i, _ in plots._pick(cfg, None, None)] == ["C5_acc", "C5_dec"]
+    k = _k_result(tmp_path)
+    res = tmp_path / "tab"
+    res.mkdir()
+    tab = config.validate({**cfg.model_dump(), "init": {"K": str(k / "best_K.json")}}, "test")
+    (res / "config.resolved.json").write_text(tab.model_dump_json())
+    (res / "best_dc_C1_acc.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"10 dc searches .*best_dc_C1_acc.json.*--dc FILE"):
+        policies.load_policy(res)
+    assert policies.load_policy(res, use_dc=False).kind == "dc"  # K alone (Fig. 4's curve) is fine
