@@ -306,9 +306,14 @@ def cmd_speedmap(args) -> int:
     res = res.parent if res.is_file() else res
     out = Path(args.out) if args.out else res
     targets = _floats(args.targets)
-    ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, use_dc=args.use_dc, log=_say)
+    terrain, seeds = "flat", (0,)
+    if args.terrain == "result":  # the course the result was searched on (first seed)
+        c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
+        terrain, seeds = c.terrain.kind, tuple(c.terrain.seeds[:1])
+    ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, terrain=terrain,
+                                          seeds=seeds, use_dc=args.use_dc, log=_say)
     cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, log=_say)
-    meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol,
+    meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol, "terrain": terrain, "seeds": list(seeds),
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
     # only a converged map becomes RESULT/speedmap.json, which robustness picks up by default
     path = out / ("speedmap.json" if cal.converged else "speedmap_unconverged.json")
@@ -352,6 +357,8 @@ def add_commands(sub) -> None:
     s.add_argument("--t-sim", type=float, default=T_SIM)
     s.add_argument("--settle", type=float, default=SETTLE)
     s.add_argument("--use-dc", action="store_true", help="keep a dc result's Δc in the calibration rollouts")
+    s.add_argument("--terrain", choices=("flat", "result"), default="flat",
+                   help="calibrate on flat ground (default) or on the result's own course (its first seed)")
     s.add_argument("--refine-generations", type=int, default=0,
                    help="then CMA-ES over K and f together for N generations (writes OUT/refined/)")
     s.add_argument("--refine-population", type=int, default=16)

@@ -314,3 +314,24 @@ def test_a_dc_table_records_its_last_strategy_and_names_its_files_when_asked_for
     with pytest.raises(ValueError, match=r"10 dc searches .*best_dc_C1_acc.json.*--dc FILE"):
         policies.load_policy(res)
     assert policies.load_policy(res, use_dc=False).kind == "dc"  # K alone (Fig. 4's curve) is fine
+
+
+def test_speedmap_calibrates_on_the_results_own_course_when_asked(tmp_path, monkeypatch):
+    from experiments import policies
+    res = _k_result(tmp_path)
+    seen = []
+
+    def fake_evaluator(result, targets, *, terrain, seeds, **kw):
+        seen.append((terrain, tuple(seeds)))
+        return (lambda v_cmd: np.asarray(v_cmd, np.float64)), None  # runs exactly what it is told
+
+    monkeypatch.setattr(policies, "env_speed_evaluator", fake_evaluator)
+    assert cli.main(["speedmap", str(res), "--targets", "2.4:3.0:0.3"]) == 0
+    assert cli.main(["speedmap", str(res), "--targets", "2.4:3.0:0.3", "--terrain", "result"]) == 0
+    assert seen == [("flat", (0,)), ("flat", (0,))]  # _k_result's config runs on flat ground
+    cfg = json.loads((res / "config.resolved.json").read_text())
+    cfg["terrain"] = {"kind": "rough", "seeds": [7, 8], "rough_start": 10.0}
+    (res / "config.resolved.json").write_text(json.dumps(cfg))
+    assert cli.main(["speedmap", str(res), "--targets", "2.4:3.0:0.3", "--terrain", "result"]) == 0
+    assert seen[-1] == ("rough", (7,))
+    assert json.loads((res / "speedmap.json").read_text())["meta"]["terrain"] == "rough"
