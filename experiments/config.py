@@ -102,8 +102,8 @@ class Init(_Model):
 
     def resolved(self, base: Path) -> "Init":
         f = lambda p: None if p is None else str((base / p).resolve())
-        sw = self.w_sweep if not isinstance(self.w_sweep, tuple) else tuple(f(p) for p in self.w_sweep)
-        return Init(w=f(self.w), K=f(self.K), w_sweep=f(sw) if isinstance(sw, str) else sw, dc=f(self.dc))
+        sw = tuple(f(p) for p in self.w_sweep) if isinstance(self.w_sweep, tuple) else f(self.w_sweep)
+        return Init(w=f(self.w), K=f(self.K), w_sweep=sw, dc=f(self.dc))
 
 
 class DcConfig(_Model):
@@ -325,10 +325,8 @@ class Config(_Model):
         return float(v_tgt[0]) if self.start_speed == "v_tgt" else float(self.start_speed)
 
     def cost_weights(self) -> tuple[float, ...]:
-        """(n_per,): mean over terrain seeds, sum over schedules (J_acc + J_dec for the K search)."""
-        n_seeds = len(self._seeds())
-        n_sched = 1 if self.search == "w" or (self.dc is not None and self.dc.separately) else len(self.schedule)
-        return (1.0 / n_seeds,) * (n_seeds * n_sched)
+        """(n_per,): mean over terrain seeds, sum over a search's schedules (J_acc + J_dec for the K search)."""
+        return (1.0 / len(self._seeds()),) * len(self.scenario_specs()[0])
 
     def resolved(self, base: Path) -> "Config":
         """A copy with absolute init paths (relative ones taken from `base`)."""
