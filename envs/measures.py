@@ -22,6 +22,9 @@ CHOICES (constants below):
   Whether p_met includes basal power is the env's choice (`neuromech.metabolics.total_power`).
 - Scenario times are compared with a slack of TIME_EPS_FRAC x dt (float32 scenario vs step time).
 - t_reach uses V_REACH_TOL = 0.05 m/s on v_step, checked every step from seg_start[k] (and at init).
+- v_wrong (paper §III-C, the constraint against "first the wrong way" speed changes): the largest
+  excursion of v_step AGAINST the commanded change, from v_ref = v_step at the switch, while segment k
+  lasts (seg_start[k] .. win_end[k]); v_step is a per-step mean, so within-step oscillation is not counted.
 """
 from __future__ import annotations
 
@@ -111,6 +114,10 @@ class Measures:
       t_reach:       (n_seg,) s, first t >= seg_start[k] with |v_step - v_tgt[k]| <= V_REACH_TOL
                      (absolute time, inf if never; `dt_reach` is the same after the segment start)
       seg_start:     (n_seg,) s, copy of the scenario's segment starts (for `dt_reach`)
+      v_ref:         (n_seg,) m/s, v_step when segment k started (the speed the change starts from)
+      v_wrong:       (n_seg,) m/s, max over segment k of dir_k (v_ref[k] - v_step) >= 0, dir_k =
+                     sign(v_tgt[k] - v_tgt[k-1]) (0 for k = 0 and for a constant target): how far the
+                     speed first went the wrong way after the switch (paper §III-C special cases)
       body_mass:     kg, static
     """
 
@@ -143,6 +150,8 @@ class Measures:
     e_met: jnp.ndarray
     t_reach: jnp.ndarray
     seg_start: jnp.ndarray
+    v_ref: jnp.ndarray
+    v_wrong: jnp.ndarray
     body_mass: float = struct.field(pytree_node=False, default=DEFAULT.seg.mass)
 
     @property
@@ -216,6 +225,12 @@ def _td_state(info: StepInfo, f) -> jnp.ndarray:
     return jnp.concatenate([jnp.broadcast_to(common, (2, 3)), jnp.stack([own, other], -1)], -1).astype(f)
 
 
+def change_direction(sc: Scenario) -> jnp.ndarray:
+    """(n_seg,) sign of the commanded speed change at each segment start (0 at k = 0 and if constant)."""
+    v = jnp.asarray(sc.v_tgt)
+    return jnp.concatenate([jnp.zeros_like(v[..., :1]), jnp.sign(v[..., 1:] - v[..., :-1])], axis=-1)
+
+
 def init(info0: StepInfo, sc: Scenario, body_mass: float = DEFAULT.seg.mass) -> Measures:
     """Measures at the start of a rollout, from the state before the first step."""
     f = _float_dtype(info0.x)
@@ -238,7 +253,8 @@ def init(info0: StepInfo, sc: Scenario, body_mass: float = DEFAULT.seg.mass) -> 
         v_avg=jnp.zeros((n,), f), t_ds=zero, t_flight=zero, s_td=jnp.zeros((2, N_STATE), f),
         k_td=jnp.full((2,), -1, i32), n_td_win=jnp.zeros((2,), i32), d_sq_sum=zero,
         n_d=jnp.zeros((), i32), e_met=zero, t_reach=jnp.where(reach, t0, jnp.inf).astype(f),
-        seg_start=jnp.asarray(sc.seg_start, f), body_mass=float(body_mass))
+        seg_start=jnp.asarray(sc.seg_start, f), v_ref=jnp.full((n,), vx0, f), v_wrong=jnp.zeros((n,), f),
+        body_mass=float(body_mass))
 
 
 def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
@@ -316,6 +332,15 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
         hit = jnp.isinf(m.t_reach) & (t >= sc.seg_start - eps) & (jnp.abs(v_step - sc.v_tgt) <= V_REACH_TOL)
         t_reach = jnp.where(hit, t, m.t_reach)
 
+        # Wrong-way excursion after each switch (paper §III-C): v_ref is the step speed just before
+        # the first step that ends at or after seg_start[k]; the excursion counts from that step on.
+        seg0 = jnp.asarray(sc.seg_start, f)
+        switch = (t - dt < seg0 - eps) & (t >= seg0 - eps)
+        v_ref = jnp.where(switch, m.v_step, m.v_ref)
+        in_seg = (t >= seg0 - eps) & (t <= we + eps)
+        wrong = change_direction(sc).astype(f) * (v_ref - v_step)
+        v_wrong = jnp.maximum(m.v_wrong, jnp.where(in_seg, wrong, 0.0))
+
         e_met = m.e_met + jnp.asarray(info.p_met, f) * dt
 
         new = Measures(
@@ -326,7 +351,7 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
             n_steps_win=n_steps_win, x_ws=x_ws, reached_ws=reached_ws, reached_we=reached_we,
             v_avg=v_avg, t_ds=t_ds, t_flight=t_flight, s_td=s_td, k_td=k_td, n_td_win=n_td_win,
             d_sq_sum=d_sq_sum, n_d=n_d, e_met=e_met, t_reach=t_reach, seg_start=m.seg_start,
-            body_mass=m.body_mass)
+            v_ref=v_ref, v_wrong=v_wrong, body_mass=m.body_mass)
         new = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), new, m)  # keep dtypes fixed
         out = tree_where(live, new, m)
         fell_now = ~m.fallen & down

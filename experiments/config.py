@@ -205,6 +205,16 @@ class Config(_Model):
     min_steps: int = Field(6, ge=0, le=10_000)
     t_ds_max: float = Field(0.0, ge=0.0, le=10.0)  # s
     v_tol: float = Field(0.05, gt=0.0, le=1.0)  # m/s, Eq. (3) success
+    # m/s, the §III-C constraint against "first the wrong way" speed changes (optim.costs.Thresholds);
+    # None: off (the paper's Eq. (3)). Only K and dc searches change speed.
+    v_wrong_max: float | None = Field(None, gt=0.0, le=10.0)
+
+    def thresholds(self):
+        """The `optim.costs.Thresholds` of this config's branch selection."""
+        from optim import costs
+        return costs.Thresholds(d_steady_max=self.d_steady_max, min_steps=self.min_steps, t_ds_max=self.t_ds_max,
+                                v_tol=self.v_tol,
+                                v_wrong_max=float("inf") if self.v_wrong_max is None else self.v_wrong_max)
 
     @pydantic.field_validator("push", mode="before")
     @classmethod
@@ -233,6 +243,8 @@ class Config(_Model):
                 raise ValueError("schedule is for K and dc searches; a w search runs at constant v_tgt")
             if self.init.K is not None:
                 raise ValueError("init.K is for K and dc searches; a w search starts from init.w or init.w_sweep")
+            if self.v_wrong_max is not None:
+                raise ValueError("v_wrong_max constrains speed changes (Eq. (3)); a w search runs at constant v_tgt")
         else:
             if self.v_tgt is not None or self.sweep is not None:
                 raise ValueError(f"a {self.search} search takes its speeds from schedule, not v_tgt/sweep")

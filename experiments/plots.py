@@ -484,8 +484,7 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
                 v, dt=c.dt, t_sim=KCURVE_T_SIM, settle=KCURVE_SETTLE, terrain=c.terrain.kind,
                 seeds=c.terrain.seeds[:1], rough_start=c.terrain.rough_start, name="kcurve", backend=c.backend,
                 start_speed=c.start_speed)[0]
-    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
-                          v_tol=cfg.v_tol)
+    th = cfg.thresholds()
     v = jnp.asarray(speeds, jnp.float32)
     run = rollouts([float(x) for x in speeds], cfg)
     dc0 = np.zeros((len(speeds), 5), np.float32)

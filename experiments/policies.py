@@ -154,8 +154,7 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
     if fp.kind == "w":
         raise ValueError("a speed map needs a K policy (a K or dc result), not a one-speed w result")
     cfg = fp.cfg
-    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
-                          v_tol=cfg.v_tol)
+    th = cfg.thresholds()
     run, _ = constant_speed_rollouts(targets, dt=cfg.dt, t_sim=t_sim, settle=settle, terrain=terrain, seeds=seeds,
                                      rough_start=cfg.terrain.rough_start, name="speedmap",
                                      backend=getattr(cfg, "backend", None), start_speed=cfg.start_speed)

@@ -203,8 +203,7 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
     speeds = tuple(float(v) for v in (speeds if speeds is not None else (fp.v_speeds if fp.kind == "w" else K_SPEEDS)))
     if not speeds:
         raise ValueError("no speeds to evaluate")
-    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
-                          v_tol=cfg.v_tol)
+    th = cfg.thresholds()
     rows = evaluate(fp.policy, fp.dc_si, speeds, conditions, rollouts, th, log)
     report = {"policy": fp.describe(), "speeds": list(speeds), "thresholds": dataclasses.asdict(th),
               "conditions": rows}
@@ -322,8 +321,9 @@ def cmd_speedmap(args) -> int:
     _say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
          f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {path}")
     if args.refine_generations:
+        holds = _floats(args.hold_speeds) if args.hold_speeds else (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)
         meta = policies.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
-                         population=args.refine_population, log=_say)
+                               population=args.refine_population, hold_speeds=holds, log=_say)
         _say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")
     return 0 if cal.converged else 1
 
@@ -362,6 +362,7 @@ def add_commands(sub) -> None:
     s.add_argument("--refine-generations", type=int, default=0,
                    help="then CMA-ES over K and f together for N generations (writes OUT/refined/)")
     s.add_argument("--refine-population", type=int, default=16)
+    s.add_argument("--hold-speeds", help="constant-speed schedules the refinement also scores (default 2.4:3.9:0.3)")
     s.add_argument("--out", help="output folder (default: the result folder)")
     s.set_defaults(func=cmd_speedmap)
     a = sub.add_parser("accel", help="Table I average accelerations of K / dc / push results (no simulation)")

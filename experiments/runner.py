@@ -26,7 +26,7 @@ from optim import checkpoint, costs, maps
 from optim.search import Problem
 
 MEASURE_FIELDS = ("fallen", "x_fall", "t_ds", "t_flight", "v_avg", "cost_of_transport", "d_steady",
-                  "t_reach", "n_steps", "v_step", "step_len_mean")
+                  "t_reach", "n_steps", "v_step", "step_len_mean", "v_wrong")
 
 
 # ---------------------------------------------------------------- the environment (envs)
@@ -144,8 +144,7 @@ def build_maps(cfg: Config):
 
 
 def build_problem(cfg: Config, scenarios: Any, pmap) -> Problem:
-    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
-                          v_tol=cfg.v_tol)
+    th = cfg.thresholds()
     return Problem(pmap=pmap, sc=scenarios, weight=jnp.asarray(cfg.cost_weights(), jnp.float32),
                    kind=cfg.cost_kind, th=th).check()
 

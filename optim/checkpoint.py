@@ -57,8 +57,14 @@ def restore(directory: Path, template: Any, key, step: int | None = None) -> tup
         raise ValueError(f"no checkpoint in {directory}")
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, {"search": template, "key": key})
     with _manager(directory, 1) as mngr:
-        got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                                         meta=ocp.args.JsonRestore()))
+        try:
+            got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                             meta=ocp.args.JsonRestore()))
+        except (ValueError, KeyError, TypeError) as e:
+            # e.g. a checkpoint written before a field was added to Measures: its tree differs
+            raise ValueError(f"checkpoint {directory}/{step} does not match this version's search state "
+                             f"(written by an older layout?); start the search afresh in another --out, or "
+                             f"resume with the version that wrote it. Orbax said: {str(e)[:300]}") from e
     k_saved = np.asarray(jax.random.key_data(got.state["key"]))
     if not np.array_equal(k_saved, np.asarray(jax.random.key_data(key))):
         raise ValueError(f"checkpoint {directory}/{step} was written with another seed (run key differs)")

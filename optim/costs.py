@@ -5,7 +5,8 @@ Everything here is written for ONE rollout member (the search vmaps it). Inputs 
 
     fallen () bool, x_fall () m, t_ds () s, v_avg (n_seg,) m/s, cost_of_transport () J/(kg m),
     d_steady () 1, t_reach (n_seg,) s (absolute time the target of segment k was first reached,
-    inf if never), n_steps () int (touch-downs)
+    inf if never), n_steps () int (touch-downs); with the §III-C constraint on (Thresholds.v_wrong_max)
+    also v_wrong (n_seg,) m/s
 
 and a `Scenario`-like object with `v_tgt (n_seg,)` m/s, `seg_start (n_seg,)` s, `win_end (n_seg,)` s.
 `t_ds` and `d_steady` may also come per window, shape (n_seg,): they are summed (value) and
@@ -49,12 +50,20 @@ class Thresholds:
     min_steps:    non-steady when the rollout made fewer steps than this.
     t_ds_max:     s; double stance when `t_ds` exceeds this (0: any double support counts).
     v_tol:        m/s; Eq. (3) success when every |v_avg,i - v_tgt,i| < v_tol (paper: 0.05).
+    v_wrong_max:  m/s; the §III-C constraint (ours; the paper asks for one): Eq. (3) success also needs
+                  every `v_wrong` (how far the speed first went against the commanded change) at most
+                  this, and Eq. (3b) adds c1 x the excess. inf (default): off, the paper's cost.
     """
 
     d_steady_max: float = 0.5
     min_steps: int = 6
     t_ds_max: float = 0.0
     v_tol: float = 0.05
+    v_wrong_max: float = float("inf")
+
+    @property
+    def constrained(self) -> bool:
+        return self.v_wrong_max != float("inf")
 
 
 def _term(x):
@@ -93,9 +102,15 @@ def speed_change(dt_reach):
     return -C0 + _term(dt_reach)  # paper Eq. (3a)
 
 
-def steady_windows(v_avg, v_tgt):
-    """Eq. (3b): |v_avg,1 - v_tgt,1| + |v_avg,2 - v_tgt,2| (summed over all windows)."""
-    return _term(_speed_error(v_avg, v_tgt))  # paper Eq. (3b)
+def steady_windows(v_avg, v_tgt, excess=0.0):
+    """Eq. (3b): |v_avg,1 - v_tgt,1| + |v_avg,2 - v_tgt,2| (summed over all windows), plus c1 x the
+    wrong-way `excess` (m/s, `wrong_way_excess`; 0 without the §III-C constraint)."""
+    return _term(_speed_error(v_avg, v_tgt) + C1 * excess)  # paper Eq. (3b)
+
+
+def wrong_way_excess(v_wrong, v_wrong_max):
+    """m/s: sum_k max(0, v_wrong,k - v_wrong_max), the violation of the §III-C constraint."""
+    return jnp.sum(jnp.clip(v_wrong - v_wrong_max, 0.0, None))
 
 
 # ---------------------------------------------------------------- inputs, branch selection
@@ -125,7 +140,15 @@ def branch_change(m, sc, th: Thresholds = Thresholds()):
     """() int32 branch code of Eq. (3): SUCCESS when steady and every window within v_tol."""
     b = branch_w(m, th)
     hit = jnp.all(jnp.abs(_clean(m.v_avg) - sc.v_tgt) < th.v_tol)
+    hit = hit & (_excess(m, th) <= 0.0)
     return jnp.where((b == STEADY) & hit, SUCCESS, b).astype(jnp.int32)
+
+
+def _excess(m, th: Thresholds):
+    """Wrong-way excess of `m` (0 when the constraint is off; `m.v_wrong` is read only when on)."""
+    if not th.constrained:
+        return jnp.zeros((), jnp.float32)
+    return wrong_way_excess(_clean(m.v_wrong), th.v_wrong_max)
 
 
 def reach_time(m, sc):
@@ -168,7 +191,7 @@ def J_change(m, sc, th: Thresholds = Thresholds()):
     `sc.v_tgt` holds the schedule (v_tgt,1, v_tgt,2, ...); Delta t is `reach_time`.
     """
     a = speed_change(reach_time(m, sc))
-    b = steady_windows(_clean(m.v_avg), sc.v_tgt)
+    b = steady_windows(_clean(m.v_avg), sc.v_tgt, _excess(m, th))
     values = jnp.stack((a, b) + _upper_branches(m, sc))
     return values[branch_change(m, sc, th)]
 

@@ -370,7 +370,6 @@ def refine_problem(fp, sc, cfg):
     from optim.search import Problem
     smap = fp.smap if fp.smap is not None else SpeedMap.identity()
     pm = maps.stack([KFMap(base=fp.base, smap=smap, dc=jnp.asarray(fp.dc_si))])
-    th = costs.Thresholds(d_steady_max=cfg.d_steady_max, min_steps=cfg.min_steps, t_ds_max=cfg.t_ds_max,
-                          v_tol=cfg.v_tol)
+    th = cfg.thresholds()
     return Problem(pmap=pm, sc=sc, weight=jnp.asarray(cfg.cost_weights(), jnp.float32), kind="change",
                    th=th).check()

@@ -14,6 +14,7 @@ class FakeMeasures:
     d_steady: jax.Array
     t_reach: jax.Array
     n_steps: jax.Array
+    v_wrong: jax.Array | None = None  # read only with the §III-C constraint on
 
 
 @struct.dataclass

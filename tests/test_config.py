@@ -145,6 +145,19 @@ def test_dc_search_needs_strategies_and_a_K(tmp_path):
     assert cfg.dc.init[4] == 28.0 and cfg.cost_kind == "change"
 
 
+def test_wrong_way_constraint_is_a_positive_speed_for_speed_change_searches_only(tmp_path):
+    base = ('name = "t"\nsearch = "K"\nt_sim = 20.0\n[[schedule]]\nlabel = "acc"\nv_tgt = [2.4, 3.9]\n'
+            't_switch = [10.0]\n[init]\nK = "k.json"\n')
+    assert config.load(write(tmp_path, base)).thresholds().constrained is False  # the paper's Eq. (3)
+    th = config.load(write(tmp_path, "v_wrong_max = 0.1\n" + base)).thresholds()
+    assert th.v_wrong_max == pytest.approx(0.1) and th.constrained
+    with pytest.raises(ConfigError) as e:
+        config.load(write(tmp_path, "v_wrong_max = -0.1\n" + base))
+    assert "greater than 0" in problems(e)["v_wrong_max"]
+    with pytest.raises(ConfigError, match="a w search runs at constant v_tgt"):
+        config.load(write(tmp_path, MINIMAL + "v_wrong_max = 0.1\n"))
+
+
 def test_k_search_layout_sums_acc_and_dec_and_averages_terrain_seeds():
     cfg = config.load("K_search").model_copy(update={"terrain": config.Terrain(kind="rough", seeds=(0, 1))})
     specs = cfg.scenario_specs()

@@ -126,6 +126,26 @@ def test_speed_change_needs_both_windows_within_005():
     assert int(costs.branch_change(m1, SC_ACC)) == costs.STEADY
 
 
+def test_wrong_way_constraint_turns_a_first_the_wrong_way_success_into_eq3b_plus_c1_excess():
+    # paper §III-C: a change that first goes the wrong way by 0.25 m/s, then hits both windows
+    hit = dict(v_avg=[2.42, 3.87], t_reach=[0.0, 18.5])
+    m = meas(**hit).replace(v_wrong=jnp.asarray([0.0, 0.25], jnp.float32))
+    assert int(costs.branch_change(m, SC_ACC)) == costs.SUCCESS  # the paper's Eq. (3): no constraint
+    th = Thresholds(v_wrong_max=0.1)
+    assert th.constrained and not Thresholds().constrained
+    assert int(costs.branch_change(m, SC_ACC, th)) == costs.STEADY
+    np.testing.assert_allclose(f(costs.J_change(m, SC_ACC, th)), 0.02 + 0.03 + C1 * 0.15, rtol=1e-5)
+    ok = meas(**hit).replace(v_wrong=jnp.asarray([0.0, 0.1], jnp.float32))  # at the limit: allowed
+    assert int(costs.branch_change(ok, SC_ACC, th)) == costs.SUCCESS
+    np.testing.assert_allclose(f(costs.J_change(ok, SC_ACC, th)), -C0 + 6.5, rtol=RTOL)
+
+
+def test_wrong_way_excess_is_summed_over_segments_and_zero_within_the_limit():
+    e = costs.wrong_way_excess(jnp.asarray([0.0, 0.3, 0.05, 0.2]), 0.1)
+    np.testing.assert_allclose(f(e), 0.2 + 0.1, rtol=1e-6)
+    assert f(costs.wrong_way_excess(jnp.asarray([0.0, 0.1]), 0.1)) == 0.0
+
+
 def test_never_reached_target_counts_the_whole_segment():
     m = meas(v_avg=[2.42, 3.88], t_reach=[0.0, np.inf])
     np.testing.assert_allclose(f(costs.J_change(m, SC_ACC)), -C0 + (30.0 - 12.0), rtol=RTOL)

@@ -241,6 +241,37 @@ def test_t_reach_is_inf_when_the_target_is_never_reached():
     assert float(m.t_reach[0]) == 0.0 and math.isinf(float(m.t_reach[1]))
 
 
+def _integrate(v: np.ndarray) -> np.ndarray:
+    """x(t) of a speed profile sampled every DT (trapezoid, x(0) = 0)."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * DT)])
+
+
+def test_v_wrong_is_the_step_speed_excursion_against_the_commanded_change():
+    # paper §III-C special case: told to slow 3.9 -> 2.4 m/s at 5 s, the model first speeds up (a bump
+    # to 4.2 m/s over 1 s), then slows down. v_ref = the step mean before the switch (3.9 m/s); v_wrong =
+    # the largest step mean after it minus 3.9 (touch-downs every 70 steps = 0.35 s).
+    sc = make([3.9, 2.4], seg_start=[0.0, 5.0], t_end=11.0, settle=4.0)
+    n = 2200
+    t = np.arange(n + 1) * DT
+    bump = np.where((t >= 5.0) & (t < 6.0), 0.3 * np.sin(np.pi * (t - 5.0)), 0.0)
+    v = np.where(t < 6.0, 3.9 + bump, np.clip(3.9 - 0.5 * (t - 6.0), 2.4, 3.9))
+    x = _integrate(v)
+    m = run(traj(n, x, v, contacts(n)), sc)
+    td = np.arange(70, n + 1, 70)
+    means = (x[td[1:]] - x[td[:-1]]) / 0.35
+    after = td[1:] * DT >= 5.0
+    np.testing.assert_allclose(np.asarray(m.v_ref), [v[0], 3.9], atol=TOL_V)
+    np.testing.assert_allclose(np.asarray(m.v_wrong), [0.0, means[after].max() - 3.9], atol=TOL_V)
+    assert float(m.v_wrong[1]) > 0.15  # the bump's step means reach ~4.09 m/s
+
+    # the same change without the bump never goes the wrong way; a constant target has no direction
+    v2 = np.where(t < 6.0, 3.9, np.clip(3.9 - 0.5 * (t - 6.0), 2.4, 3.9))
+    m2 = run(traj(n, _integrate(v2), v2, contacts(n)), sc)
+    np.testing.assert_allclose(np.asarray(m2.v_wrong), [0.0, 0.0], atol=TOL_V)
+    m3 = run(traj(n, x, v, contacts(n)), make([3.9, 3.9], seg_start=[0.0, 5.0], t_end=11.0, settle=4.0))
+    np.testing.assert_allclose(np.asarray(m3.v_wrong), [0.0, 0.0], atol=0.0)
+
+
 def _td_states(d: dict, sc) -> list[np.ndarray]:
     """Reference d_steady inputs: per leg, the states at touch-downs inside the (single) window."""
     out = []

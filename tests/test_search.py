@@ -183,6 +183,16 @@ def test_restore_refuses_a_checkpoint_of_another_seed(tmp_path):
         checkpoint.restore(tmp_path / "ck", other.init(), other.k_run)
 
 
+def test_restore_names_a_checkpoint_of_another_state_layout(tmp_path):
+    # e.g. a checkpoint written before a field was added to the Measures in best_m
+    problem, ev = w_problem(), sphere_evaluate(W_STAR)
+    s = Search(problem, ev, population=8, sigma0=0.1, seed=1)
+    state = s.run(s.init(), 0, 1)
+    checkpoint.save(tmp_path / "ck", 1, {"a": state.best_J}, s.k_run, {})
+    with pytest.raises(ValueError, match="does not match this version's search state"):
+        checkpoint.restore(tmp_path / "ck", {"a": state.best_J, "b": state.best_J}, s.k_run)
+
+
 def test_atomic_write_replaces_whole_file_and_leaves_no_temporaries(tmp_path):
     p = tmp_path / "a" / "x.json"
     checkpoint.write_json(p, {"a": 1})
