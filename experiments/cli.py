@@ -203,7 +203,10 @@ def cmd_replay(args) -> int:
     cfg = config_mod.validate(json.loads(resolved.read_text()), resolved)
     evaluate, _, sc = runner.build_evaluate(cfg)
     problem = runner.build_problem(cfg, sc, runner.result_maps(cfg, res_dir))
-    J, b, m = evaluate_point(problem, evaluate, np.zeros((problem.n_search, problem.n_z), np.float32))
+    # the search's batch layout, so the stored J is reproduced bit for bit (an evaluation-only run,
+    # generations = 0, scored one candidate per search)
+    pop = cfg.population if cfg.generations > 0 else 1
+    J, b, m = evaluate_point(problem, evaluate, np.zeros((problem.n_search, problem.n_z), np.float32), pop)
     stored = {}
     bm = res_dir / "best_measures.json"
     if bm.is_file():

@@ -251,8 +251,13 @@ class Search:
         return state.es.mean
 
 
-def evaluate_point(problem: Problem, evaluate: Callable, z):
-    """Score one point per search, z (S, n_z): J (S,), branch (S,), measures (S, n_per). Jitted."""
-    f = jax.jit(lambda zz: evaluate_population(problem, evaluate, zz[:, None]))
-    J, b, m = f(jnp.asarray(z, FLOAT))
+def evaluate_point(problem: Problem, evaluate: Callable, z, population: int = 1):
+    """Score one point per search, z (S, n_z): J (S,), branch (S,), measures (S, n_per). Jitted.
+
+    population: evaluate z as that many identical candidates and keep the first. XLA's float32 results
+    depend on the batch shape (vectorised reductions), and a running gait amplifies the difference, so
+    only the search's own layout (its population) reproduces the J a search stored bit for bit.
+    """
+    zz = jnp.repeat(jnp.asarray(z, FLOAT)[:, None], population, axis=1)  # (S, population, n_z)
+    J, b, m = jax.jit(lambda x: evaluate_population(problem, evaluate, x))(zz)
     return J[:, 0], b[:, 0], jax.tree.map(lambda x: x[:, 0], m)

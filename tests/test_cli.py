@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-REPLAY_J_TOL = 1.0  # J units (= 1 m of x_fall in the fall branch): pop 1 vs pop 8 batches may round differently
 
 
 def neuromech(*args, timeout=900) -> subprocess.CompletedProcess:
@@ -103,12 +102,12 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
     assert [x["best_J"] for x in rows3[:2]] == [x["best_J"] for x in rows]
     assert float(rows3[2]["best_so_far"]) <= best[1]
 
-    # replay re-evaluates the stored best and reproduces its J
+    # replay re-evaluates the stored best at the search's batch layout and reproduces its J exactly
     r = neuromech("replay", str(out))
     assert r.returncode == 0, r.stderr[-3000:]
     mo = re.search(r"search 0 \(v_tgt 3.00 m/s\): J = (\S+) \[(\w+)\], stored best J = (\S+)", r.stdout)
     assert mo, r.stdout
-    assert abs(float(mo.group(1)) - float(mo.group(3))) < REPLAY_J_TOL
+    assert mo.group(1) == mo.group(3)  # printed to 6 digits
     assert float(mo.group(3)) == pytest.approx(float(rows3[2]["best_so_far"]), rel=1e-5)
     assert "v3.00: fallen = " in r.stdout
 
