@@ -49,6 +49,14 @@ TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "grf", "stim", "act", "f_mtu",
                "phase", "done")
 STEADY_BRANCHES = ("success", "steady")
 KCURVE_FILE = "kcurve.json"
+# Human running step lengths for Fig. 4b, (speed m/s, step length m) = speed / preferred step frequency.
+# CHOICE: the paper's source (Cavagna et al. 1988, its ref. [23]) gives its data only in a figure we could
+# not read; these are published preferred frequencies instead (docs/figures.md):
+#   van Oeveren et al. 2017, PLOS ONE 12:e0184273: 77, 79, 80 strides/min at 2.4, 2.6, 2.9 m/s
+#   (12 inexperienced runners);  van Oeveren et al. 2020, Eur J Sport Sci 20:182: 165 steps/min at 3.04 m/s
+#   (experienced recreational runners, outdoors).
+HUMAN_STEP_LENGTH = tuple((v, round(v * 60.0 / f, 3)) for v, f in
+                          ((2.4, 2 * 77.0), (2.6, 2 * 79.0), (2.9, 2 * 80.0), (3.04, 165.0)))
 KCURVE_SPEEDS = tuple(round(2.0 + 0.1 * k, 6) for k in range(26))  # m/s, 2.0 ... 4.5 (the w_sweep range)
 KCURVE_T_SIM, KCURVE_SETTLE = 10.0, 4.0  # s: as the w searches (v_avg over [4, 10] s)
 
@@ -524,7 +532,7 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     (a) actual speed v_avg (mean over terrain seeds) vs commanded v_tgt, (b) step length vs v_avg.
     Filled: searches that ended in steady running (branch success / steady); hollow grey: the others.
     Black: the K policy at constant commands (paper's black line); red: K with the stored speed map.
-    The human step lengths of the paper (Cavagna et al. 1988) are not drawn (no formula to state).
+    Grey triangles in (b): human preferred step lengths (`HUMAN_STEP_LENGTH`; not the paper's source).
     `fig.fig4_data` holds the w rows plotted, `fig.fig4_k` the K curve (or None).
     """
     res = Path(res)
@@ -564,12 +572,14 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     ax_a.set_ylabel("actual speed v_avg (m/s)")
     ax_a.set_title("(a) commanded vs actual speed", fontsize=10)
     ax_a.legend(fontsize=8)
+    hv, hl = zip(*HUMAN_STEP_LENGTH)
+    ax_b.plot(hv, hl, "^", color="0.45", ms=5, label="human, preferred (van Oeveren 2017, 2020)",
+              gid="fig4b_human")
     ax_b.set_xlabel("actual speed v_avg (m/s)")
     ax_b.set_ylabel("step length (m)")
     ax_b.set_title("(b) step length", fontsize=10)
-    if ax_b.get_lines():
-        ax_b.legend(fontsize=8)
-    else:
+    ax_b.legend(fontsize=8)
+    if len(ax_b.get_lines()) == 1:
         progress("fig4: no speed reached steady running; panel (b) is empty")
     fig.fig4_data, fig.fig4_k = rows, kc
     return fig

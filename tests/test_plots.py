@@ -197,6 +197,10 @@ def test_fig4_plots_sweep_speeds_and_step_lengths_of_steady_searches(tmp_path):
     np.testing.assert_allclose(a.get_ydata(), [2.40, np.nan], equal_nan=True)  # mean over seeds; nan kept
     np.testing.assert_allclose(b.get_ydata(), [1.0, 1.35])
     np.testing.assert_allclose(lines["fig4a_other"].get_xdata(), [3.0])
+    # the human reference of (b): speed / preferred step frequency (77 strides/min at 2.4 m/s -> 0.935 m)
+    h = lines["fig4b_human"]
+    np.testing.assert_allclose(h.get_xdata()[0], 2.4)
+    np.testing.assert_allclose(h.get_ydata()[0], 2.4 * 60 / 154, atol=1e-3)
 
 
 def test_trajectory_npz_roundtrip_keeps_arrays_and_meta(tmp_path):
