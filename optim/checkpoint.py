@@ -11,10 +11,12 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -60,15 +62,62 @@ def restore(directory: Path, template: Any, key, step: int | None = None) -> tup
         try:
             got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                              meta=ocp.args.JsonRestore()))
+            state, meta = got.state, got.meta
         except (ValueError, KeyError, TypeError) as e:
-            # e.g. a checkpoint written before a field was added to Measures: its tree differs
-            raise ValueError(f"checkpoint {directory}/{step} does not match this version's search state "
-                             f"(written by an older layout?); start the search afresh in another --out, or "
-                             f"resume with the version that wrote it. Orbax said: {str(e)[:300]}") from e
-    k_saved = np.asarray(jax.random.key_data(got.state["key"]))
+            # a checkpoint of an older layout (e.g. written before a field was added to Measures)
+            raw = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
+                                                             meta=ocp.args.JsonRestore()))
+            state, meta = migrate(raw.state, {"search": template, "key": key}, f"{directory}/{step}", e), raw.meta
+    k_saved = np.asarray(jax.random.key_data(state["key"]))
     if not np.array_equal(k_saved, np.asarray(jax.random.key_data(key))):
         raise ValueError(f"checkpoint {directory}/{step} was written with another seed (run key differs)")
-    return step, got.state["search"], dict(got.meta)
+    return step, state["search"], dict(meta)
+
+
+def _name(k) -> str:
+    return str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k))))
+
+
+def migrate(raw: Any, template: Any, where: str, cause: Exception | None = None) -> Any:
+    """`template`'s structure filled from `raw` (the checkpoint's tree as nested dicts), by field path.
+
+    A leaf the checkpoint lacks is a field added since it was written: only the measures of the stored
+    best (`best_m`) may be missing, and they come back as NaN (float) / -1 (int) / False: "not measured"
+    (the best's J, branch and parameters are all there; a later better candidate replaces them). Any
+    other missing leaf, or a shape or dtype that differs, is a ValueError naming the path.
+    """
+    flat, tdef = jax.tree_util.tree_flatten_with_path(template)
+    leaves, added = [], []
+    for path, t in flat:
+        names = [_name(k) for k in path]
+        node = raw
+        for n in names:
+            node = node.get(n) if isinstance(node, dict) else None
+            if node is None:
+                break
+        label = ".".join(names)
+        if node is None:
+            if "best_m" not in names:
+                raise ValueError(f"checkpoint {where} does not match this version's search state: it has no "
+                                 f"{label} (start the search afresh in another --out, or resume with the "
+                                 f"version that wrote it)" + (f"; orbax said: {str(cause)[:200]}" if cause else ""))
+            t = np.asarray(t)
+            fill = np.nan if np.issubdtype(t.dtype, np.floating) else (False if t.dtype == bool else -1)
+            leaves.append(jnp.full(t.shape, fill, t.dtype))
+            added.append(label)
+            continue
+        if hasattr(t, "dtype") and jax.dtypes.issubdtype(t.dtype, jax.dtypes.prng_key):
+            leaves.append(node)
+            continue
+        a = jnp.asarray(node)
+        if a.shape != np.shape(t) or a.dtype != np.asarray(t).dtype:
+            raise ValueError(f"checkpoint {where} does not match this version's search state: {label} is "
+                             f"{a.dtype}{list(a.shape)}, this version has {np.asarray(t).dtype}{list(np.shape(t))}")
+        leaves.append(a)
+    if added:
+        warnings.warn(f"checkpoint {where} was written before {', '.join(added)} existed; restored as "
+                      f"'not measured' (NaN / -1) for the stored best", stacklevel=2)
+    return jax.tree_util.tree_unflatten(tdef, leaves)
 
 
 # ---------------------------------------------------------------- atomic files

@@ -193,6 +193,25 @@ def test_restore_names_a_checkpoint_of_another_state_layout(tmp_path):
         checkpoint.restore(tmp_path / "ck", {"a": state.best_J, "b": state.best_J}, s.k_run)
 
 
+def test_checkpoint_written_before_a_measure_existed_resumes_with_it_marked_not_measured(tmp_path):
+    # a search saved by an older version whose Measures lacked a field (here: n_steps) still resumes
+    from flax import serialization
+    problem, ev = w_problem(), sphere_evaluate(W_STAR)
+    s = Search(problem, ev, population=8, sigma0=0.1, seed=1)
+    state = s.run(s.init(), 0, 2)
+    old = serialization.to_state_dict(state)
+    del old["best_m"]["n_steps"]
+    checkpoint.save(tmp_path / "ck", 2, old, s.k_run, {"history": []})
+    with pytest.warns(UserWarning, match="before search.best_m.n_steps existed"):
+        step, back, _ = checkpoint.restore(tmp_path / "ck", s.init(), s.k_run)
+    assert step == 2 and np.all(np.asarray(back.best_m.n_steps) == -1)  # int: -1 = not measured
+    for name in ("best_z", "best_J", "best_branch"):
+        assert np.array_equal(np.asarray(getattr(back, name)), np.asarray(getattr(state, name))), name
+    assert np.array_equal(np.asarray(back.es.mean), np.asarray(state.es.mean))
+    a, b = s.run(back, 2, 4), s.run(state, 2, 4)  # and goes on exactly as the uninterrupted search
+    assert np.array_equal(np.asarray(a.best_z), np.asarray(b.best_z))
+
+
 def test_atomic_write_replaces_whole_file_and_leaves_no_temporaries(tmp_path):
     p = tmp_path / "a" / "x.json"
     checkpoint.write_json(p, {"a": 1})
