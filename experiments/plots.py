@@ -53,8 +53,8 @@ KCURVE_FILE = "kcurve.json"
 # CHOICE: the paper's source (Cavagna et al. 1988, its ref. [23]) gives its data only in a figure we could
 # not read; these are published preferred frequencies instead (docs/figures.md):
 #   van Oeveren et al. 2017, PLOS ONE 12:e0184273: 77, 79, 80 strides/min at 2.4, 2.6, 2.9 m/s
-#   (12 inexperienced runners);  van Oeveren et al. 2020, Eur J Sport Sci 20:182: 165 steps/min at 3.04 m/s
-#   (experienced recreational runners, outdoors).
+#   (12 inexperienced runners); "Individual optimal step frequency during outdoor running", Eur J Sport
+#   Sci 2020, 20:182: 165 steps/min at 3.04 m/s (21 experienced recreational runners, outdoors).
 HUMAN_STEP_LENGTH = tuple((v, round(v * 60.0 / f, 3)) for v, f in
                           ((2.4, 2 * 77.0), (2.6, 2 * 79.0), (2.9, 2 * 80.0), (3.04, 165.0)))
 KCURVE_SPEEDS = tuple(round(2.0 + 0.1 * k, 6) for k in range(26))  # m/s, 2.0 ... 4.5 (the w_sweep range)
@@ -573,7 +573,7 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     ax_a.set_title("(a) commanded vs actual speed", fontsize=10)
     ax_a.legend(fontsize=8)
     hv, hl = zip(*HUMAN_STEP_LENGTH)
-    ax_b.plot(hv, hl, "^", color="0.45", ms=5, label="human, preferred (van Oeveren 2017, 2020)",
+    ax_b.plot(hv, hl, "^", color="0.45", ms=5, label="human, preferred (van Oeveren 2017; EJSS 2020)",
               gid="fig4b_human")
     ax_b.set_xlabel("actual speed v_avg (m/s)")
     ax_b.set_ylabel("step length (m)")
