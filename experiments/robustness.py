@@ -246,19 +246,24 @@ def speed_change_rows(result: str | Path) -> list[dict]:
                          "a_tgt": (s.v_tgt[1] - s.v_tgt[0]) / dt if ok else 0.0,
                          "a_meas": (v_avg[1] - v_avg[0]) / dt if ok else 0.0, "v_avg": v_avg,
                          "push": [p.model_dump() for p in cfg.push] if cfg.push else None,
-                         "fallen": bool(m.get("fallen", False)), "branch": meas[i]["branch"]})
+                         "fallen": bool(m.get("fallen", False)), "branch": meas[i]["branch"],
+                         # the §III-C wrong-way excursion (results made before it was measured: None)
+                         "v_wrong": _f(m["v_wrong"][1]) if "v_wrong" in m else None})
     return rows
 
 
 def speed_change_table(rows: Sequence[dict]) -> str:
-    lines = ["| result | scenario | v_tgt (m/s) | push | Δt (s) | a = Δv_tgt/Δt (m/s²) | Δv_avg/Δt (m/s²) | branch |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| result | scenario | v_tgt (m/s) | push | Δt (s) | a = Δv_tgt/Δt (m/s²) | Δv_avg/Δt (m/s²) | "
+             "wrong way (m/s) | branch |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         push = "–" if not r["push"] else "; ".join(f"{p['force']:+g} N {p['start']:g}–{p['start'] + p['duration']:g} s"
                                                    for p in r["push"])
         dt = "never" if r["dt_reach"] is None else f"{r['dt_reach']:.2f}"
+        vw = r.get("v_wrong")
+        vw = "–" if vw is None or not math.isfinite(vw) else f"{vw:.3f}"
         lines.append(f"| {r['result']} | {r['scenario']} | {r['v_tgt'][0]:g} → {r['v_tgt'][1]:g} | {push} | {dt} | "
-                     f"{r['a_tgt']:+.2f} | {r['a_meas']:+.2f} | {r['branch']} |")
+                     f"{r['a_tgt']:+.2f} | {r['a_meas']:+.2f} | {vw} | {r['branch']} |")
     return "\n".join(lines)
 
 

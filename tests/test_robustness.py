@@ -161,6 +161,12 @@ def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_pat
     assert cli.main(["accel", str(res)]) == 0
     out = capsys.readouterr().out
     assert "| push_acc | acc_seed0 | 2.4 → 3.9 | +80 N 12–13.5 s | 1.50 | +1.00 |" in out
+    assert row["v_wrong"] is None and "| – | success |" in out  # made before v_wrong was measured
+    m = json.loads((res / "best_measures.json").read_text())
+    m["searches"][0]["scenarios"]["acc_seed0"]["v_wrong"] = [0.0, 0.123]
+    (res / "best_measures.json").write_text(json.dumps(m))
+    assert robustness.speed_change_rows(res)[0]["v_wrong"] == pytest.approx(0.123)
+    assert cli.main(["accel", str(res)]) == 0 and "| 0.123 | success |" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------- the real environment, once, tiny
