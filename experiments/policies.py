@@ -141,12 +141,12 @@ def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim
 
 def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_TARGETS, *, t_sim: float = 10.0,
                         settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
-                        use_dc: bool = False, log: Callable[[str], None] | None = None):
+                        use_dc: bool = False, accept: str = "steady", log: Callable[[str], None] | None = None):
     """(evaluate_speeds, FinalPolicy) for `calibrate` from a stored K (or dc) result.
 
     evaluate_speeds(v_cmd (n,)) runs w = K(v_cmd[j]) (the stored policy WITHOUT its speed map) on a
     constant-target rollout per targets[j] and seed, returns the steady speed (NaN: no steady run on
-    some seed). CHOICE: Δc is left out by default (use_dc=False): the map corrects the policy's
+    some seed; `accept` as `optim.speedmap.steady_speed`). CHOICE: Δc is left out by default (use_dc=False): the map corrects the policy's
     steady speeds, which is what Fig. 4a shows; with Δc the strategies also act on v_tgt - v_step.
     """
     from optim import costs
@@ -166,7 +166,7 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
         c = np.asarray(v_cmd, np.float32).reshape(-1)
         if c.size != n:
             raise ValueError(f"this evaluator runs {n} speeds, got {c.size} commands")
-        return steady_speed(run(wv(jnp.asarray(c)), dc), th)
+        return steady_speed(run(wv(jnp.asarray(c)), dc), th, accept)
 
     return evaluate_speeds, fp
 

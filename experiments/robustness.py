@@ -315,9 +315,10 @@ def cmd_speedmap(args) -> int:
         c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
         terrain, seeds = c.terrain.kind, tuple(c.terrain.seeds[:1])
     ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, terrain=terrain,
-                                          seeds=seeds, use_dc=args.use_dc, log=_say)
+                                          seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=_say)
     cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, log=_say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol, "terrain": terrain, "seeds": list(seeds),
+            "accept": args.accept,
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
     # only a converged map becomes RESULT/speedmap.json, which robustness picks up by default
     path = out / ("speedmap.json" if cal.converged else "speedmap_unconverged.json")
@@ -361,6 +362,9 @@ def add_commands(sub) -> None:
     s.add_argument("--max-evals", type=int, default=5, help="evaluations of the policy (default 5)")
     s.add_argument("--t-sim", type=float, default=T_SIM)
     s.add_argument("--settle", type=float, default=SETTLE)
+    s.add_argument("--accept", choices=("steady", "running"), default="steady",
+                   help="which rollouts give a speed: steady (Eq. 2 success/steady, default) or running "
+                        "(also non-steady: upright, no double stance)")
     s.add_argument("--use-dc", action="store_true", help="keep a dc result's Δc in the calibration rollouts")
     s.add_argument("--terrain", choices=("flat", "result"), default="flat",
                    help="calibrate on flat ground (default) or on the result's own course (its first seed)")

@@ -320,14 +320,23 @@ def load(path: str | Path) -> SpeedMap:
 
 
 # ---------------------------------------------------------------- steady speed of measured rollouts
-def steady_speed(m, th=None) -> np.ndarray:
+ACCEPT = ("steady", "running")
+
+
+def steady_speed(m, th=None, accept: str = "steady") -> np.ndarray:
     """(S,) mean v_avg over the seeds of each row of Measures (S, n_seeds); NaN unless every seed ran
-    steadily (Eq. (2) branch success/steady under thresholds `th`)."""
+    as `accept` asks: "steady" = Eq. (2) branch success/steady under thresholds `th`; "running" = also
+    non-steady (2c), i.e. upright and without double stance, its stride-to-stride variation above
+    `th.d_steady_max` (a speed is still well defined over the window; CHOICE, docs/beyond.md)."""
     from optim import costs
+    if accept not in ACCEPT:
+        raise ValueError(f"accept must be one of {ACCEPT}, got {accept!r}")
     th = th or costs.Thresholds()
     branch = np.asarray(jax.vmap(jax.vmap(lambda mm: costs.branch_w(mm, th)))(m))
     v = np.asarray(m.v_avg)[..., 0].astype(np.float64)
     ok = np.all(branch <= costs.STEADY, axis=1)
+    if accept == "running":
+        ok = np.all((branch <= costs.STEADY) | (branch == costs.NONSTEADY), axis=1)
     return np.where(ok, v.mean(axis=1), np.nan)
 
 

@@ -181,3 +181,17 @@ def test_cma_es_refines_k_and_f_together_through_optim_search():
     assert np.all(np.diff(np.asarray(f.values)) > 0)
     assert not np.allclose(np.asarray(best.policy(st.best_z[0]).K), np.asarray(base_policy().K))
     assert sp.n == N
+
+
+def test_steady_speed_accepts_only_steady_runs_or_with_running_also_unsteady_upright_ones():
+    from fakes import FakeMeasures
+    # rows: steady at 2.5, upright but non-steady (d_steady 5) at 3.0, fallen at 3.5; one seed each
+    f32 = lambda x: jnp.asarray(x, jnp.float32)[:, None]
+    m = FakeMeasures(fallen=jnp.asarray([False, False, True])[:, None], x_fall=f32([25.0, 30.0, 8.0]),
+                     t_ds=f32([0.0, 0.0, 0.0]), v_avg=jnp.asarray([[2.5], [3.0], [3.5]], jnp.float32)[:, None],
+                     cost_of_transport=f32([4.0, 4.0, 4.0]), d_steady=f32([0.2, 5.0, 0.2]),
+                     t_reach=jnp.zeros((3, 1, 1), jnp.float32), n_steps=jnp.full((3, 1), 30, jnp.int32))
+    np.testing.assert_allclose(sm.steady_speed(m), [2.5, np.nan, np.nan])
+    np.testing.assert_allclose(sm.steady_speed(m, accept="running"), [2.5, 3.0, np.nan])
+    with pytest.raises(ValueError, match="accept must be one of"):
+        sm.steady_speed(m, accept="all")
