@@ -46,7 +46,6 @@ def bench_config(name: str, population: int, steps: int, repeats: int, flat: boo
         d["schedule"] = [{**s, "t_switch": [0.5 * steps * cfg.dt] * len(s["t_switch"])} for s in d["schedule"]]
     if flat:
         d["terrain"] = {**d["terrain"], "kind": "flat"}
-    d["push"] = None if not d.get("push") else d["push"]
     cfg = config_mod.validate(d, f"<bench {name}>")
     evaluate, C, _ = runner.build_evaluate(cfg)
     n_seg = len(cfg.schedule[0].v_tgt) if cfg.schedule else 1
@@ -63,17 +62,17 @@ def bench_config(name: str, population: int, steps: int, repeats: int, flat: boo
     t = statistics.median(ts)
     n = population * C * steps
     return {"what": f"search evaluate {name}" + (" (flat)" if flat else ""), "batch": population * C,
-            "backend": cfg.backend,
+            "backend": cfg.backend, "dt": cfg.dt,
             "n_seg": n_seg, "terrain": cfg.terrain.kind, "steps": steps, "run_s": t, "run_s_all": ts,
             "compile_s": compile_s, "us_per_env_step": t / n * 1e6, "sim_s_per_wall_s": n * cfg.dt / t}
 
 
-def bench_bare(batch: int, steps: int, repeats: int, backend: str) -> dict:
+def bench_bare(batch: int, steps: int, repeats: int, backend: str, dt: float) -> dict:
     import jax
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import bench_step as bs
 
-    env = bs.Env(5e-4, backend=backend)
+    env = bs.Env(dt, backend=backend)
     run = bs.make_rollout(env, steps, 1, donate=False)
     w, dc, s = env.inputs(batch)
     t0 = time.perf_counter()
@@ -84,7 +83,7 @@ def bench_bare(batch: int, steps: int, repeats: int, backend: str) -> dict:
     n = batch * steps
     return {"what": f"bare step (bench_step, {backend}, one flat scenario)", "batch": batch, "steps": steps,
             "run_s": t, "run_s_all": ts, "compile_s": compile_s, "us_per_env_step": t / n * 1e6,
-            "sim_s_per_wall_s": n * 5e-4 / t}
+            "sim_s_per_wall_s": n * dt / t}
 
 
 def main(argv=None) -> int:
@@ -104,8 +103,8 @@ def main(argv=None) -> int:
             r = bench_config(name, a.population, a.steps, a.repeats, flat)
             rows.append(r)
             print(json.dumps(r), flush=True)
-    for b, backend in sorted({(r["batch"], r["backend"]) for r in rows}):
-        r = bench_bare(b, a.steps, a.repeats, backend)
+    for b, backend, dt in sorted({(r["batch"], r["backend"], r["dt"]) for r in rows}):
+        r = bench_bare(b, a.steps, a.repeats, backend, dt)
         rows.append(r)
         print(json.dumps(r), flush=True)
     print("\n| what | batch | µs per env-step | sim s / wall s | compile s |\n|---|---|---|---|---|")

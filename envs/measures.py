@@ -335,7 +335,7 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
         # Wrong-way excursion after each switch (paper §III-C): v_ref is the step speed just before
         # the first step that ends at or after seg_start[k]; the excursion counts from that step on.
         seg0 = jnp.asarray(sc.seg_start, f)
-        switch = (t - dt < seg0 - eps) & (t >= seg0 - eps)
+        switch = (m.t_live < seg0 - eps) & (t >= seg0 - eps)  # m.t_live: the previous step's end
         v_ref = jnp.where(switch, m.v_step, m.v_ref)
         in_seg = (t >= seg0 - eps) & (t <= we + eps)
         wrong = change_direction(sc).astype(f) * (v_ref - v_step)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from optim.speedmap import DEFAULT_TARGETS, ConstantW, MappedPolicy, SpeedMap, load, refine_problem, save, steady_speed
+from optim.speedmap import ACCEPT, DEFAULT_TARGETS, ConstantW, MappedPolicy, SpeedMap, load, refine_problem, save, steady_speed
 
 
 # ---------------------------------------------------------------- a stored result as a policy
@@ -149,7 +149,8 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
     some seed; `accept` as `optim.speedmap.steady_speed`). CHOICE: Δc is left out by default (use_dc=False): the map corrects the policy's
     steady speeds, which is what Fig. 4a shows; with Δc the strategies also act on v_tgt - v_step.
     """
-    from optim import costs
+    if accept not in ACCEPT:
+        raise ValueError(f"accept must be one of {ACCEPT}, got {accept!r}")
     fp = load_policy(result, speedmap=False, use_dc=use_dc)
     if fp.kind == "w":
         raise ValueError("a speed map needs a K policy (a K or dc result), not a one-speed w result")
@@ -171,9 +172,14 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
     return evaluate_speeds, fp
 
 
-def refine_config(cfg, hold_speeds: Sequence[float] = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9), name: str | None = None):
+HOLD_SPEEDS = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)  # m/s, default constant schedules of the K + f refinement
+
+
+def refine_config(cfg, hold_speeds: Sequence[float] = HOLD_SPEEDS, name: str | None = None,
+                  population: int | None = None, generations: int | None = None):
     """A K-search config: `cfg`'s schedules (acc, dec) plus one constant "hold" schedule [v, v] per
-    hold speed (same switch time), so Eq. (3) also scores the steady speed at each of them."""
+    hold speed (same switch time), so Eq. (3) also scores the steady speed at each of them. population,
+    generations: the refinement's (so a replay of the refined folder uses its batch layout)."""
     from experiments import config as config_mod
     if cfg.search == "w" or not cfg.schedule:
         raise ValueError("refinement needs a K or dc result (its schedules)")
@@ -183,12 +189,13 @@ def refine_config(cfg, hold_speeds: Sequence[float] = (2.4, 2.7, 3.0, 3.3, 3.6, 
     d = cfg.model_dump(mode="json")
     d.update(name=name or f"{cfg.name}_Kf", search="K", dc=None, init={**d["init"], "dc": None},
              schedule=list(d["schedule"]) + holds)
+    d.update({k: v for k, v in (("population", population), ("generations", generations)) if v is not None})
     return config_mod.validate(d, "<refine>")
 
 
 def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: str | Path | None | bool = None,
            population: int = 16, sigma0: float = 0.01,
-           seed: int = 0, hold_speeds: Sequence[float] = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9),
+           seed: int = 0, hold_speeds: Sequence[float] = HOLD_SPEEDS,
            log: Callable[[str], None] | None = None) -> dict:
     """CMA-ES over K and f together (real environment); writes out/best_K.json, out/speedmap.json."""
     from experiments import runner
@@ -198,7 +205,7 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
     fp = load_policy(result, speedmap=speedmap)
     if fp.kind == "w":
         raise ValueError("refinement needs a K or dc result")
-    cfg = refine_config(fp.cfg, hold_speeds)
+    cfg = refine_config(fp.cfg, hold_speeds, population=population, generations=generations)
     evaluate, _, sc = runner.build_evaluate(cfg)
     problem = refine_problem(fp, sc, cfg)
     search = Search(problem, evaluate, population=population, sigma0=sigma0, seed=seed,

@@ -205,7 +205,7 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
         raise ValueError("no speeds to evaluate")
     th = cfg.thresholds()
     rows = evaluate(fp.policy, fp.dc_si, speeds, conditions, rollouts, th, log)
-    report = {"policy": fp.describe(), "speeds": list(speeds), "thresholds": dataclasses.asdict(th),
+    report = {"policy": fp.describe(), "speeds": list(speeds), "thresholds": _thresholds_json(th),
               "conditions": rows}
     dest = Path(out) if out is not None else Path(fp.source)
     checkpoint.write_json(dest / "robustness.json", report)
@@ -214,6 +214,11 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
 
 
 # ---------------------------------------------------------------- Table I read-out (no simulation)
+def _thresholds_json(th) -> dict:
+    """Thresholds as strict JSON: an unbounded value (the §III-C constraint off) becomes None."""
+    return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(th).items()}
+
+
 def _f(x) -> float:
     return float(x)  # numbers, or the strings "inf" / "nan" of best_measures.json
 
@@ -327,7 +332,7 @@ def cmd_speedmap(args) -> int:
     _say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
          f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {path}")
     if args.refine_generations:
-        holds = _floats(args.hold_speeds) if args.hold_speeds else (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)
+        holds = _floats(args.hold_speeds) if args.hold_speeds else policies.HOLD_SPEEDS
         meta = policies.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
                                population=args.refine_population, hold_speeds=holds, log=_say)
         _say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")

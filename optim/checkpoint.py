@@ -75,48 +75,61 @@ def restore(directory: Path, template: Any, key, step: int | None = None) -> tup
 
 
 def _name(k) -> str:
-    return str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k))))
+    for attr in ("name", "key", "idx"):  # GetAttrKey, DictKey, SequenceKey
+        if hasattr(k, attr):
+            return str(getattr(k, attr))
+    return str(k)
+
+
+def _paths(tree) -> dict[tuple[str, ...], Any]:
+    """{(name, ...): leaf} of a pytree; list/tuple positions become their index as a string."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {tuple(_name(k) for k in path): leaf for path, leaf in flat}
 
 
 def migrate(raw: Any, template: Any, where: str, cause: Exception | None = None) -> Any:
-    """`template`'s structure filled from `raw` (the checkpoint's tree as nested dicts), by field path.
+    """`template`'s structure filled from `raw` (the checkpoint's tree without a template: nested dicts,
+    lists for tuples), matched by field path.
 
     A leaf the checkpoint lacks is a field added since it was written: only the measures of the stored
     best (`best_m`) may be missing, and they come back as NaN (float) / -1 (int) / False: "not measured"
     (the best's J, branch and parameters are all there; a later better candidate replaces them). Any
-    other missing leaf, or a shape or dtype that differs, is a ValueError naming the path.
+    other missing leaf, a leaf the template does not have (a field removed since), or a shape or dtype
+    that differs, is a ValueError naming the path.
     """
+    have = _paths(raw)
     flat, tdef = jax.tree_util.tree_flatten_with_path(template)
+    want = [tuple(_name(k) for k in path) for path, _ in flat]
+    refuse = (f"checkpoint {where} does not match this version's search state: {{}} (start the search afresh "
+              f"in another --out, or resume with the version that wrote it)"
+              + (f"; orbax said: {str(cause)[:200]}" if cause else ""))
+    extra = sorted(set(have) - set(want))
+    if extra:
+        raise ValueError(refuse.format(f"it holds {', '.join('.'.join(e) for e in extra[:5])}, which this "
+                                       f"version does not"))
     leaves, added = [], []
-    for path, t in flat:
-        names = [_name(k) for k in path]
-        node = raw
-        for n in names:
-            node = node.get(n) if isinstance(node, dict) else None
-            if node is None:
-                break
+    for names, (_, t) in zip(want, flat):
         label = ".".join(names)
-        if node is None:
+        if names not in have:
             if "best_m" not in names:
-                raise ValueError(f"checkpoint {where} does not match this version's search state: it has no "
-                                 f"{label} (start the search afresh in another --out, or resume with the "
-                                 f"version that wrote it)" + (f"; orbax said: {str(cause)[:200]}" if cause else ""))
+                raise ValueError(refuse.format(f"it has no {label}"))
             t = np.asarray(t)
             fill = np.nan if np.issubdtype(t.dtype, np.floating) else (False if t.dtype == bool else -1)
             leaves.append(jnp.full(t.shape, fill, t.dtype))
             added.append(label)
             continue
+        node = have[names]
         if hasattr(t, "dtype") and jax.dtypes.issubdtype(t.dtype, jax.dtypes.prng_key):
             leaves.append(node)
             continue
         a = jnp.asarray(node)
         if a.shape != np.shape(t) or a.dtype != np.asarray(t).dtype:
-            raise ValueError(f"checkpoint {where} does not match this version's search state: {label} is "
-                             f"{a.dtype}{list(a.shape)}, this version has {np.asarray(t).dtype}{list(np.shape(t))}")
+            raise ValueError(refuse.format(f"{label} is {a.dtype}{list(a.shape)}, this version has "
+                                           f"{np.asarray(t).dtype}{list(np.shape(t))}"))
         leaves.append(a)
     if added:
         warnings.warn(f"checkpoint {where} was written before {', '.join(added)} existed; restored as "
-                      f"'not measured' (NaN / -1) for the stored best", stacklevel=2)
+                      f"'not measured' (NaN / -1) for the stored best", stacklevel=3)
     return jax.tree_util.tree_unflatten(tdef, leaves)
 
 

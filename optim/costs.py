@@ -148,7 +148,9 @@ def _excess(m, th: Thresholds):
     """Wrong-way excess of `m` (0 when the constraint is off; `m.v_wrong` is read only when on)."""
     if not th.constrained:
         return jnp.zeros((), jnp.float32)
-    return wrong_way_excess(_clean(m.v_wrong), th.v_wrong_max)
+    v = jnp.asarray(m.v_wrong, jnp.float32)
+    # a non-finite excursion counts as unbounded (never success; Eq. (3b) clips it to SPAN)
+    return wrong_way_excess(jnp.where(jnp.isfinite(v), v, jnp.inf), th.v_wrong_max)
 
 
 def reach_time(m, sc):

@@ -334,9 +334,10 @@ def steady_speed(m, th=None, accept: str = "steady") -> np.ndarray:
     th = th or costs.Thresholds()
     branch = np.asarray(jax.vmap(jax.vmap(lambda mm: costs.branch_w(mm, th)))(m))
     v = np.asarray(m.v_avg)[..., 0].astype(np.float64)
+    if accept == "running":  # Eq. (2) with the steadiness test alone switched off (min_steps, t_ds stay)
+        loose = dataclasses.replace(th, d_steady_max=math.inf)
+        branch = np.asarray(jax.vmap(jax.vmap(lambda mm: costs.branch_w(mm, loose)))(m))
     ok = np.all(branch <= costs.STEADY, axis=1)
-    if accept == "running":
-        ok = np.all((branch <= costs.STEADY) | (branch == costs.NONSTEADY), axis=1)
     return np.where(ok, v.mean(axis=1), np.nan)
 
 

@@ -140,6 +140,13 @@ def test_wrong_way_constraint_turns_a_first_the_wrong_way_success_into_eq3b_plus
     np.testing.assert_allclose(f(costs.J_change(ok, SC_ACC, th)), -C0 + 6.5, rtol=RTOL)
 
 
+def test_non_finite_wrong_way_excursion_is_never_a_success_and_keeps_the_cost_finite():
+    m = meas(v_avg=[2.42, 3.87], t_reach=[0.0, 18.5]).replace(v_wrong=jnp.asarray([0.0, np.nan], jnp.float32))
+    th = Thresholds(v_wrong_max=0.1)
+    assert int(costs.branch_change(m, SC_ACC, th)) == costs.STEADY
+    assert np.isfinite(f(costs.J_change(m, SC_ACC, th)))
+
+
 def test_wrong_way_excess_is_summed_over_segments_and_zero_within_the_limit():
     e = costs.wrong_way_excess(jnp.asarray([0.0, 0.3, 0.05, 0.2]), 0.1)
     np.testing.assert_allclose(f(e), 0.2 + 0.1, rtol=1e-6)

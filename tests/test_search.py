@@ -189,8 +189,12 @@ def test_restore_names_a_checkpoint_of_another_state_layout(tmp_path):
     s = Search(problem, ev, population=8, sigma0=0.1, seed=1)
     state = s.run(s.init(), 0, 1)
     checkpoint.save(tmp_path / "ck", 1, {"a": state.best_J}, s.k_run, {})
-    with pytest.raises(ValueError, match="does not match this version's search state"):
+    with pytest.raises(ValueError, match="does not match this version's search state: it has no search.b"):
         checkpoint.restore(tmp_path / "ck", {"a": state.best_J, "b": state.best_J}, s.k_run)
+    # a field removed since (the checkpoint holds a leaf this version does not know) is refused too
+    checkpoint.save(tmp_path / "ck2", 1, {"a": state.best_J, "gone": state.best_J}, s.k_run, {})
+    with pytest.raises(ValueError, match="it holds search.gone"):
+        checkpoint.restore(tmp_path / "ck2", {"a": state.best_J}, s.k_run)
 
 
 def test_checkpoint_written_before_a_measure_existed_resumes_with_it_marked_not_measured(tmp_path):

@@ -185,13 +185,15 @@ def test_cma_es_refines_k_and_f_together_through_optim_search():
 
 def test_steady_speed_accepts_only_steady_runs_or_with_running_also_unsteady_upright_ones():
     from fakes import FakeMeasures
-    # rows: steady at 2.5, upright but non-steady (d_steady 5) at 3.0, fallen at 3.5; one seed each
+    # rows (one seed each): steady at 2.5; upright, no double stance, non-steady (d_steady 5) at 3.0;
+    # fallen at 3.5; non-steady AND walking (double stance) at 2.0; non-steady with too few steps at 2.2
     f32 = lambda x: jnp.asarray(x, jnp.float32)[:, None]
-    m = FakeMeasures(fallen=jnp.asarray([False, False, True])[:, None], x_fall=f32([25.0, 30.0, 8.0]),
-                     t_ds=f32([0.0, 0.0, 0.0]), v_avg=jnp.asarray([[2.5], [3.0], [3.5]], jnp.float32)[:, None],
-                     cost_of_transport=f32([4.0, 4.0, 4.0]), d_steady=f32([0.2, 5.0, 0.2]),
-                     t_reach=jnp.zeros((3, 1, 1), jnp.float32), n_steps=jnp.full((3, 1), 30, jnp.int32))
-    np.testing.assert_allclose(sm.steady_speed(m), [2.5, np.nan, np.nan])
-    np.testing.assert_allclose(sm.steady_speed(m, accept="running"), [2.5, 3.0, np.nan])
+    m = FakeMeasures(fallen=jnp.asarray([False, False, True, False, False])[:, None],
+                     x_fall=f32([25.0, 30.0, 8.0, 20.0, 3.0]), t_ds=f32([0.0, 0.0, 0.0, 0.3, 0.0]),
+                     v_avg=jnp.asarray([[2.5], [3.0], [3.5], [2.0], [2.2]], jnp.float32)[:, None],
+                     cost_of_transport=f32([4.0] * 5), d_steady=f32([0.2, 5.0, 0.2, 5.0, 5.0]),
+                     t_reach=jnp.zeros((5, 1, 1), jnp.float32), n_steps=jnp.asarray([[30], [30], [30], [30], [3]], jnp.int32))
+    np.testing.assert_allclose(sm.steady_speed(m), [2.5, np.nan, np.nan, np.nan, np.nan])
+    np.testing.assert_allclose(sm.steady_speed(m, accept="running"), [2.5, 3.0, np.nan, np.nan, np.nan])
     with pytest.raises(ValueError, match="accept must be one of"):
         sm.steady_speed(m, accept="all")
