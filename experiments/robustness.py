@@ -321,9 +321,10 @@ def cmd_speedmap(args) -> int:
         terrain, seeds = c.terrain.kind, tuple(c.terrain.seeds[:1])
     ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, terrain=terrain,
                                           seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=_say)
-    cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, log=_say)
+    f0 = sm.load(args.f0) if args.f0 else None
+    cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, f0=f0, log=_say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol, "terrain": terrain, "seeds": list(seeds),
-            "accept": args.accept,
+            "accept": args.accept, "f0": args.f0,
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
     # only a converged map becomes RESULT/speedmap.json, which robustness picks up by default
     path = out / ("speedmap.json" if cal.converged else "speedmap_unconverged.json")
@@ -370,6 +371,8 @@ def add_commands(sub) -> None:
     s.add_argument("--accept", choices=("steady", "running"), default="steady",
                    help="which rollouts give a speed: steady (Eq. 2 success/steady, default) or running "
                         "(also non-steady: upright, no double stance)")
+    s.add_argument("--f0", help="start the calibration from this speed map JSON (default: the identity), e.g. "
+                                "the refined RESULT/speedmap.json of --refine-generations")
     s.add_argument("--use-dc", action="store_true", help="keep a dc result's Δc in the calibration rollouts")
     s.add_argument("--terrain", choices=("flat", "result"), default="flat",
                    help="calibrate on flat ground (default) or on the result's own course (its first seed)")
