@@ -578,7 +578,7 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     ax_b.set_xlabel("actual speed v_avg (m/s)")
     ax_b.set_ylabel("step length (m)")
     ax_b.set_title("(b) step length", fontsize=10)
-    ax_b.legend(fontsize=8)
+    ax_b.legend(fontsize=8, loc="lower right")
     if len(ax_b.get_lines()) == 1:
         progress("fig4: no speed reached steady running; panel (b) is empty")
     fig.fig4_data, fig.fig4_k = rows, kc
