@@ -338,6 +338,7 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
         switch = (m.t_live < seg0 - eps) & (t >= seg0 - eps)  # m.t_live: the previous step's end
         v_ref = jnp.where(switch, m.v_step, m.v_ref)
         in_seg = (t >= seg0 - eps) & (t <= we + eps)
+        # change_direction reads only the scenario, a loop invariant of the scan (2 elements)
         wrong = change_direction(sc).astype(f) * (v_ref - v_step)
         v_wrong = jnp.maximum(m.v_wrong, jnp.where(in_seg, wrong, 0.0))
 

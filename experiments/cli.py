@@ -68,6 +68,12 @@ def _search_label(cfg, i: int) -> str:
 
 
 # ---------------------------------------------------------------- run
+def eval_population(cfg) -> int:
+    """Candidates per search in the batch that scored a result: the population, or 1 for an
+    evaluation-only config (generations = 0). Replay uses it to reproduce the stored J bit for bit."""
+    return cfg.population if cfg.generations > 0 else 1
+
+
 def cmd_run(args) -> int:
     t_process = time.perf_counter()
     import jax
@@ -167,7 +173,7 @@ def cmd_run(args) -> int:
         return False
 
     if G == 0:  # evaluation only (e.g. fig6_tracking): score the initial parameters
-        J, b, m = evaluate_point(problem, evaluate, np.zeros((S, problem.n_z), np.float32))
+        J, b, m = evaluate_point(problem, evaluate, np.zeros((S, problem.n_z), np.float32), eval_population(cfg))
         st = state.replace(best_J=J, best_branch=b, best_m=m)
         _err(f"[{cfg.name}] evaluated the initial parameters: J = {np.asarray(J).tolist()}")
         runner.export(out, cfg, problem, st.best_z, st.best_J, st.best_branch, st.best_m, 0)
@@ -203,10 +209,8 @@ def cmd_replay(args) -> int:
     cfg = config_mod.validate(json.loads(resolved.read_text()), resolved)
     evaluate, _, sc = runner.build_evaluate(cfg)
     problem = runner.build_problem(cfg, sc, runner.result_maps(cfg, res_dir))
-    # the search's batch layout, so the stored J is reproduced bit for bit (an evaluation-only run,
-    # generations = 0, scored one candidate per search)
-    pop = cfg.population if cfg.generations > 0 else 1
-    J, b, m = evaluate_point(problem, evaluate, np.zeros((problem.n_search, problem.n_z), np.float32), pop)
+    J, b, m = evaluate_point(problem, evaluate, np.zeros((problem.n_search, problem.n_z), np.float32),
+                             eval_population(cfg))  # the scoring batch's layout: the stored J exactly
     stored = {}
     bm = res_dir / "best_measures.json"
     if bm.is_file():
