@@ -179,7 +179,9 @@ def refine_config(cfg, hold_speeds: Sequence[float] = HOLD_SPEEDS, name: str | N
                   population: int | None = None, generations: int | None = None):
     """A K-search config: `cfg`'s schedules (acc, dec) plus one constant "hold" schedule [v, v] per
     hold speed (same switch time), so Eq. (3) also scores the steady speed at each of them. population,
-    generations: the refinement's (so a replay of the refined folder uses its batch layout)."""
+    generations: the refinement's (so a replay of the refined folder uses its batch layout). The holds of
+    an earlier refinement (labels "hold…") are replaced, not stacked, so a refined result can be refined
+    again over other speeds at the cost of its own schedules only."""
     from experiments import config as config_mod
     if cfg.search == "w" or not cfg.schedule:
         raise ValueError("refinement needs a K or dc result (its schedules)")
@@ -187,8 +189,9 @@ def refine_config(cfg, hold_speeds: Sequence[float] = HOLD_SPEEDS, name: str | N
     t_sw = list(cfg.schedule[0].t_switch)
     holds = [{"label": f"hold{v:.2f}", "v_tgt": [float(v)] * n_seg, "t_switch": t_sw} for v in hold_speeds]
     d = cfg.model_dump(mode="json")
-    d.update(name=name or f"{cfg.name}_Kf", search="K", dc=None, init={**d["init"], "dc": None},
-             schedule=list(d["schedule"]) + holds)
+    own = [s for s in d["schedule"] if not str(s.get("label") or "").startswith("hold")]
+    base = cfg.name if cfg.name.endswith("_Kf") else f"{cfg.name}_Kf"
+    d.update(name=name or base, search="K", dc=None, init={**d["init"], "dc": None}, schedule=own + holds)
     d.update({k: v for k, v in (("population", population), ("generations", generations)) if v is not None})
     return config_mod.validate(d, "<refine>")
 
