@@ -109,7 +109,11 @@ def cmd_run(args) -> int:
                  "may change")
             return 2
 
-    problem, evaluate = runner.build(cfg)
+    # the run reads its own copy of the [init] files (experiments.pinning): a resumed search starts
+    # where it started even if the upstream result was resumed meanwhile
+    from experiments import pinning
+    problem, evaluate = runner.build(pinning.pin(cfg, out, keep=bool(args.resume and have_ck),
+                                                 where=str(args.config), log=_err))
     search = Search(problem, evaluate, population=cfg.population, sigma0=cfg.sigma0, seed=cfg.seed,
                     algorithm=cfg.algorithm, devices=args.devices)
     if search.split is not None:

@@ -7,6 +7,7 @@ problem (TOML syntax, unknown key, wrong type, out-of-range value, inconsistent 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -31,7 +32,9 @@ class ConfigError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=False)
+    # strict: a wrong type is an error, not a conversion ("64" is no population, true no seed); validate()
+    # goes through JSON, where strict mode still takes an array for a tuple and an integer for a float
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
 
 class Sweep(_Model):
@@ -179,7 +182,7 @@ class Config(_Model):
     generations: int = Field(400, ge=0, le=100_000)
     sigma0: float = Field(0.05, gt=0.0, le=10.0)  # z units (w, K: fraction of range; dc: DC_SCALE)
     seed: int = Field(0, ge=0, lt=2**31)
-    dt: float = Field(5e-4, gt=0.0, le=1e-3)  # s
+    dt: float = Field(5e-4, gt=0.0, le=5e-4)  # s; a divisor of 0.5 ms (the `_dt` check)
     # skeleton dynamics: MJX, or the planar Lagrangian of neuromech/planar.py (the same model to
     # 1e-13; fewer kernels per step, see benchmarks/NOTES.md)
     backend: Literal["mjx", "planar"] = "mjx"
@@ -216,12 +219,25 @@ class Config(_Model):
                                 v_tol=self.v_tol,
                                 v_wrong_max=float("inf") if self.v_wrong_max is None else self.v_wrong_max)
 
+    @pydantic.field_validator("dt")
+    @classmethod
+    def _dt(cls, v):
+        # the neural delays (neuromech.sensors) are whole multiples of 0.5 ms and the delay buffer counts
+        # whole steps, so dt must divide 0.5 ms
+        n = 5e-4 / v
+        if abs(n - round(n)) > 1e-6 * n:
+            raise ValueError(f"dt must divide 0.5 ms (5e-4 s / dt a whole number: 5e-4, 2.5e-4, 1e-4, ...), got {v}")
+        return v
+
     @pydantic.field_validator("push", mode="before")
     @classmethod
     def _one_push(cls, v):
+        # a tuple, not a list: what this returns is checked in Python's strict mode, not JSON's
         if isinstance(v, dict):  # [push] is one table, [[push]] a list of them
-            return [v]
-        return None if isinstance(v, (list, tuple)) and not v else v  # no pushes: None, as when absent
+            return (v,)
+        if isinstance(v, (list, tuple)):
+            return tuple(v) or None  # no pushes: None, as when absent
+        return v
 
     @pydantic.model_validator(mode="after")
     def _consistent(self):
@@ -385,7 +401,11 @@ def _problems(e: pydantic.ValidationError, model: type[BaseModel] = None) -> lis
 def validate(data: dict, source: str | Path) -> Config:
     """Config from a dict; ConfigError naming `source` and every bad key."""
     try:
-        return Config.model_validate(data)
+        text = json.dumps(data, default=lambda x: f"<{type(x).__name__} {x}>")  # TOML dates etc.: a type error
+    except (TypeError, ValueError) as e:
+        raise ConfigError(source, [("", f"not a config table: {e}")]) from None
+    try:
+        return Config.model_validate_json(text)
     except pydantic.ValidationError as e:
         raise ConfigError(source, _problems(e)) from None
 

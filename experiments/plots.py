@@ -540,7 +540,8 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     if rows is None and (res / "config.resolved.json").is_file():
         cfg = load_config(res)
         if cfg.search in ("K", "dc"):
-            rows = _pooled_w_rows(cfg.init.w_sweep)
+            from experiments import pinning
+            rows = _pooled_w_rows(pinning.pinned(cfg, res).init.w_sweep)  # the w rows its K started from
             kc = kcurve_for(res, record=record, progress=progress)
     if not rows and kc is None:
         progress("fig4: skipped, the result has no sweep.json + best_measures.json and is no K result with a "

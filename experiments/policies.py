@@ -79,7 +79,8 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
             raise ValueError("a speed map applies to a K policy, not to a one-speed w result")
         base, speeds, smap = ConstantW(w0=jnp.asarray(runner.load_w(res / "best_w.json"))), cfg.speeds, None
     else:
-        kfile = res / "best_K.json" if cfg.search == "K" else Path(cfg.init.K)
+        from experiments import pinning
+        kfile = res / "best_K.json" if cfg.search == "K" else Path(pinning.pinned(cfg, res).init.K)
         if not kfile.is_file():
             raise ValueError(f"{res}: the K policy file {kfile} is missing")
         base = maps.k_from_dict(json.loads(kfile.read_text()), space, names)

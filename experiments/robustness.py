@@ -25,6 +25,7 @@ the new target, from best_measures.json), and the same with the measured window 
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -274,20 +275,53 @@ def speed_change_table(rows: Sequence[dict]) -> str:
 
 # ---------------------------------------------------------------- command line
 def _floats(s: str) -> list[float]:
-    """'2.4,3.0' or '2.4:3.9:0.1' (inclusive)."""
-    if ":" in s:
-        a, b, st = (float(x) for x in s.split(":"))
-        n = int(math.floor((b - a) / st + 1e-9)) + 1
-        return [round(a + k * st, 6) for k in range(n)]
-    return [float(x) for x in s.split(",") if x.strip()]
+    """Speeds (m/s), '2.4,3.0' or '2.4:3.9:0.1' (start:stop:step, inclusive); an argparse type, so a bad
+    value is reported as `argument --speeds: ...`."""
+    try:
+        if ":" in s:
+            parts = s.split(":")
+            if len(parts) != 3:
+                raise ValueError
+            a, b, st = (float(x) for x in parts)
+            if not st > 0 or b < a:
+                raise argparse.ArgumentTypeError(f"{s!r}: need start <= stop and step > 0 in start:stop:step")
+            n = int(math.floor((b - a) / st + 1e-9)) + 1
+            out = [round(a + k * st, 6) for k in range(n)]
+        else:
+            out = [float(x) for x in s.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r}: give speeds as '2.4,3.0' or start:stop:step '2.4:3.9:0.1'") from None
+    if not out or not all(0.0 < v < 10.0 for v in out):
+        raise argparse.ArgumentTypeError(f"{s!r}: speeds must lie in (0, 10) m/s, at least one")
+    return out
 
 
 def _ints(s: str) -> list[int]:
-    """'1000-1009' or '1000,1003'."""
-    if "-" in s and "," not in s:
-        a, b = (int(x) for x in s.split("-"))
-        return list(range(a, b + 1))
-    return [int(x) for x in s.split(",") if x.strip()]
+    """Terrain seeds, '1000-1009' (inclusive) or '1000,1003'; an argparse type."""
+    try:
+        if "-" in s and "," not in s:
+            a, b = (int(x) for x in s.split("-"))
+            out = list(range(a, b + 1))
+        else:
+            out = [int(x) for x in s.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r}: give seeds as 'first-last' (first <= last) or 'a,b,c', "
+                                         "each >= 0") from None
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"{s!r}: give seeds as 'first-last' (first <= last) or 'a,b,c', each >= 0")
+    return out
+
+
+def _positive(kind):
+    def parse(s: str):
+        try:
+            v = kind(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{s!r} is not a {kind.__name__}") from None
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
+        return v
+    return parse
 
 
 def _say(msg: str) -> None:
@@ -297,8 +331,8 @@ def _say(msg: str) -> None:
 
 def cmd_robustness(args) -> int:
     sm = False if args.speedmap == "none" else args.speedmap
-    report, files = run_result(args.result, speeds=_floats(args.speeds) if args.speeds else None,
-                               seeds=_ints(args.seeds), t_sim=args.t_sim, settle=args.settle,
+    report, files = run_result(args.result, speeds=args.speeds, seeds=args.seeds, t_sim=args.t_sim,
+                               settle=args.settle,
                                condition_names=[c.strip() for c in args.conditions.split(",")], speedmap=sm,
                                dc=args.dc, use_dc=not args.no_dc, out=args.out, log=_say)
     print(markdown(report))
@@ -314,7 +348,7 @@ def cmd_speedmap(args) -> int:
     res = Path(args.result)
     res = res.parent if res.is_file() else res
     out = Path(args.out) if args.out else res
-    targets = _floats(args.targets)
+    targets = args.targets
     terrain, seeds = "flat", (0,)
     if args.terrain == "result":  # the course the result was searched on (first seed)
         c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
@@ -333,7 +367,7 @@ def cmd_speedmap(args) -> int:
     _say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
          f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {path}")
     if args.refine_generations:
-        holds = _floats(args.hold_speeds) if args.hold_speeds else policies.HOLD_SPEEDS
+        holds = args.hold_speeds or policies.HOLD_SPEEDS
         meta = policies.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
                                population=args.refine_population, hold_speeds=holds, log=_say)
         _say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")
@@ -350,11 +384,11 @@ def add_commands(sub) -> None:
     """Register `robustness`, `speedmap` and `accel` on the `neuromech` subparsers."""
     r = sub.add_parser("robustness", help="final policy on unseen terrain, flat ground and dt/2 (docs/beyond.md)")
     r.add_argument("result", help="a result folder (one-speed w, K or dc)")
-    r.add_argument("--speeds", help="commanded speeds, '2.4,3.0' or '2.4:3.9:0.3' (default: w: its v_tgt; "
+    r.add_argument("--speeds", type=_floats, help="commanded speeds, '2.4,3.0' or '2.4:3.9:0.3' (default: w: its v_tgt; "
                                     "K, dc: 2.4:3.9:0.3)")
-    r.add_argument("--seeds", default="1000-1009", help="unseen terrain seeds, '1000-1009' or '1000,1005'")
+    r.add_argument("--seeds", type=_ints, default="1000-1009", help="unseen terrain seeds, '1000-1009' or '1000,1005'")
     r.add_argument("--conditions", default=",".join(CONDITIONS), help=f"subset of {','.join(CONDITIONS)}")
-    r.add_argument("--t-sim", type=float, default=T_SIM, help=f"rollout length, s (default {T_SIM:g})")
+    r.add_argument("--t-sim", type=_positive(float), default=T_SIM, help=f"rollout length, s (default {T_SIM:g})")
     r.add_argument("--settle", type=float, default=SETTLE, help=f"v_avg window start, s (default {SETTLE:g})")
     r.add_argument("--speedmap", help="a speed map JSON, or 'none' (default: RESULT/speedmap.json if present)")
     r.add_argument("--dc", help="a best_dc.json to add to a K result")
@@ -363,10 +397,10 @@ def add_commands(sub) -> None:
     r.set_defaults(func=cmd_robustness)
     s = sub.add_parser("speedmap", help="fit the monotone speed map f of w = K [1, f(v_tgt)] (docs/beyond.md)")
     s.add_argument("result", help="a K or dc result folder")
-    s.add_argument("--targets", default="2.4:3.9:0.1", help="wanted speeds (default 2.4:3.9:0.1)")
-    s.add_argument("--tol", type=float, default=0.05, help="m/s (default 0.05)")
-    s.add_argument("--max-evals", type=int, default=5, help="evaluations of the policy (default 5)")
-    s.add_argument("--t-sim", type=float, default=T_SIM)
+    s.add_argument("--targets", type=_floats, default="2.4:3.9:0.1", help="wanted speeds (default 2.4:3.9:0.1)")
+    s.add_argument("--tol", type=_positive(float), default=0.05, help="m/s (default 0.05)")
+    s.add_argument("--max-evals", type=_positive(int), default=5, help="evaluations of the policy (default 5)")
+    s.add_argument("--t-sim", type=_positive(float), default=T_SIM)
     s.add_argument("--settle", type=float, default=SETTLE)
     s.add_argument("--accept", choices=("steady", "running"), default="steady",
                    help="which rollouts give a speed: steady (Eq. 2 success/steady, default) or running "
@@ -378,8 +412,8 @@ def add_commands(sub) -> None:
                    help="calibrate on flat ground (default) or on the result's own course (its first seed)")
     s.add_argument("--refine-generations", type=int, default=0,
                    help="then CMA-ES over K and f together for N generations (writes OUT/refined/)")
-    s.add_argument("--refine-population", type=int, default=16)
-    s.add_argument("--hold-speeds", help="constant-speed schedules the refinement also scores (default 2.4:3.9:0.3)")
+    s.add_argument("--refine-population", type=_positive(int), default=16)
+    s.add_argument("--hold-speeds", type=_floats, help="constant-speed schedules the refinement also scores (default 2.4:3.9:0.3)")
     s.add_argument("--out", help="output folder (default: the result folder)")
     s.set_defaults(func=cmd_speedmap)
     a = sub.add_parser("accel", help="Table I average accelerations of K / dc / push results (no simulation)")

@@ -72,10 +72,30 @@ def test_wrong_type_names_the_key_and_the_value(tmp_path):
     assert "valid integer" in problems(e)["population"] and "'many'" in problems(e)["population"]
 
 
+@pytest.mark.parametrize("line, key", [("seed = true", "seed"), ('population = "64"', "population"),
+                                       ("generations = 10.0", "generations"), ('checkpoint_every = "5"', "checkpoint_every"),
+                                       ('t_sim = "10"', "t_sim")])
+def test_a_value_of_the_wrong_type_is_refused_not_converted(tmp_path, line, key):
+    with pytest.raises(ConfigError) as e:
+        config.load(write(tmp_path, MINIMAL + line + "\n"))
+    assert key in problems(e) and "valid" in problems(e)[key]
+
+
+def test_nested_values_of_the_wrong_type_are_refused_but_an_integer_is_a_float(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        config.load(write(tmp_path, MINIMAL + '[terrain]\nkind = "rough"\nseeds = [true]\n'))
+    assert "terrain.seeds.0" in problems(e)
+    assert config.load(write(tmp_path, MINIMAL + "t_sim = 10\n")).t_sim == 10.0
+
+
 def test_out_of_range_value_states_the_allowed_range(tmp_path):
     with pytest.raises(ConfigError) as e:
         config.load(write(tmp_path, MINIMAL + "dt = 0.002\n"))
-    assert "less than or equal to 0.001" in problems(e)["dt"]
+    assert "less than or equal to 0.0005" in problems(e)["dt"]
+    with pytest.raises(ConfigError) as e:  # in range, but no whole number of steps per neural delay
+        config.load(write(tmp_path, MINIMAL + "dt = 4e-4\n"))
+    assert "dt must divide 0.5 ms" in problems(e)["dt"] and "0.0004" in problems(e)["dt"]
+    assert config.load(write(tmp_path, MINIMAL + "dt = 2.5e-4\n")).dt == 2.5e-4
     with pytest.raises(ConfigError) as e:
         config.load(write(tmp_path, 'name = "t"\nsearch = "w"\nv_tgt = [3.0, 12.0]\n'))
     assert "less than 10" in problems(e)["v_tgt.1"]

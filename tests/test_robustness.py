@@ -178,3 +178,30 @@ def test_real_env_robustness_of_a_w_result_runs_end_to_end(tmp_path):
     (r,) = c["per_speed"]
     assert (c["n_steps"], r["v_tgt"], r["n_runs"]) == (40, 3.0, 1)
     assert r["n_running"] == 0 and r["branches"]["non_steady"] == 1  # 20 ms: no steps yet, upright
+
+
+@pytest.mark.parametrize("argv, flag, says", [
+    (["robustness", "R", "--speeds", "2.4:3.9:0"], "--speeds", "step > 0"),
+    (["robustness", "R", "--speeds", "3.9:2.4:0.1"], "--speeds", "start <= stop"),
+    (["robustness", "R", "--speeds", "2.4:3.9"], "--speeds", "start:stop:step"),
+    (["robustness", "R", "--speeds", "0,3"], "--speeds", "(0, 10) m/s"),
+    (["robustness", "R", "--seeds", "5-3"], "--seeds", "first <= last"),
+    (["robustness", "R", "--t-sim", "0"], "--t-sim", "must be > 0"),
+    (["speedmap", "R", "--targets", "2.4:3.9:0"], "--targets", "step > 0"),
+    (["speedmap", "R", "--max-evals", "0"], "--max-evals", "must be > 0"),
+    (["speedmap", "R", "--hold-speeds", "a,b"], "--hold-speeds", "give speeds as"),
+])
+def test_a_bad_range_argument_is_a_usage_error_naming_the_flag(argv, flag, says, capsys):
+    from experiments import cli
+    with pytest.raises(SystemExit) as e:
+        cli.parser().parse_args(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"argument {flag}" in err and says in err
+
+
+def test_range_arguments_parse_inclusive_ranges_and_lists():
+    from experiments import cli
+    a = cli.parser().parse_args(["robustness", "R", "--speeds", "2.4:3.0:0.3", "--seeds", "1000-1002"])
+    assert a.speeds == [2.4, 2.7, 3.0] and a.seeds == [1000, 1001, 1002]
+    b = cli.parser().parse_args(["speedmap", "R"])
+    assert b.targets[0] == 2.4 and b.targets[-1] == 3.9 and len(b.targets) == 16 and b.hold_speeds is None
