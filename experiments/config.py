@@ -398,12 +398,23 @@ def _problems(e: pydantic.ValidationError, model: type[BaseModel] = None) -> lis
     return out
 
 
+def _non_json(x: Any, key: str = "") -> list[tuple[str, str, Any]]:
+    """(key path, type name, value) of every value in x that JSON cannot carry."""
+    if isinstance(x, dict):
+        return [b for k, v in x.items() for b in _non_json(v, f"{key}.{k}" if key else str(k))]
+    if isinstance(x, (list, tuple)):
+        return [b for i, v in enumerate(x) for b in _non_json(v, f"{key}.{i}" if key else str(i))]
+    if x is None or isinstance(x, (str, bool, int, float)):
+        return []
+    return [(key, type(x).__name__, x)]
+
+
 def validate(data: dict, source: str | Path) -> Config:
     """Config from a dict; ConfigError naming `source` and every bad key."""
-    try:
-        text = json.dumps(data, default=lambda x: f"<{type(x).__name__} {x}>")  # TOML dates etc.: a type error
-    except (TypeError, ValueError) as e:
-        raise ConfigError(source, [("", f"not a config table: {e}")]) from None
+    bad = _non_json(data)
+    if bad:  # a TOML date or time, or a Python object: no config value is one
+        raise ConfigError(source, [(k, f"a {t} is not a config value (got {v!r})") for k, t, v in bad])
+    text = json.dumps(data)
     try:
         return Config.model_validate_json(text)
     except pydantic.ValidationError as e:

@@ -7,7 +7,7 @@ only Δc on top of its init K. So `--resume`, `replay`, `robustness` and the plo
 never the upstream file: an upstream run that moved on cannot change what a result means.
 
 Layout: `RESULT/init/pinned.json` (per init key: `source` as in the config, `copy` relative to
-`RESULT/init/`, `sha256` of the bytes copied) and the copies `w.json`, `K.json`, `dc.json`,
+`RESULT/init/`, `sha256` of the copies) and the copies `w.json`, `K.json`, `dc.json`,
 `w_sweep/<i>/` (each folder's `sweep.json`, the w files it lists, and its `best_measures.json` for the
 plots). A result written before pinning
 has no `init/`; readers then fall back to the files the config names.
@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -90,46 +92,71 @@ def pinned(cfg, out: str | Path):
     return cfg.model_copy(update={"init": cfg.init.model_copy(update=upd)})
 
 
-def pin(cfg, out: str | Path, *, keep: bool = False, where: str = "config",
-        log: Callable[[str], None] | None = None):
-    """Copy the files cfg.init names into out/init/ and return `pinned(cfg, out)`.
-
-    keep (a resumed run): an existing copy stays, so the search goes on from the start it had; a live file
-    that differs from it is only reported. Without keep (a fresh run) the copy is made anew."""
-    out = Path(out)
-    live = _live(cfg, where)
-    man = read_manifest(out)
-    if keep and man is not None:
-        if log is not None:
-            for k, (src, files) in live.items():
-                flat = [f for g in files for f in g] if k == "w_sweep" else files
-                if k in man and _sha(flat) != man[k]["sha256"]:
-                    log(f"init.{k} ({src}) changed since this run started; it goes on from its own copy "
-                        f"({out / PIN_DIR})")
-        return pinned(cfg, out)
-    if keep and log is not None and live:
-        log(f"{out} has no pinned init (a run from before pinning): pinning the current files of [init]; if "
-            "they changed since its generation 0, the resumed search is not the one it would have been")
-    root = out / PIN_DIR
-    shutil.rmtree(root, ignore_errors=True)
-    root.mkdir(parents=True)
+def _copy_into(root: Path, live: dict) -> dict:
+    """Copy the live files into root; the manifest, hashed from the copies (the bytes the run reads)."""
     man = {}
     for k, (src, files) in live.items():
         if k == "w_sweep":
-            copies = []
+            copies, hashed = [], []
             for i, group in enumerate(files):
                 d = root / "w_sweep" / str(i)
                 d.mkdir(parents=True)
                 for f in group:
                     shutil.copyfile(f, d / f.name)
+                    hashed.append(d / f.name)
                 bm = group[0].parent / "best_measures.json"  # not read by a search; kept for the Fig. 4 rows
                 if bm.is_file():
                     shutil.copyfile(bm, d / bm.name)
                 copies.append(f"w_sweep/{i}")
             man[k] = {"source": list(src) if isinstance(src, tuple) else src, "copy": copies,
-                      "sha256": _sha([f for g in files for f in g])}
+                      "sha256": _sha(hashed)}
         else:
             shutil.copyfile(files[0], root / f"{k}.json")
-            man[k] = {"source": src, "copy": f"{k}.json", "sha256": _sha(files)}
-    (root / MANIFEST).write_text(json.dumps(man, indent=2) + "\n")
+            man[k] = {"source": src, "copy": f"{k}.json", "sha256": _sha([root / f"{k}.json"])}
+    return man
+
+
+def _report_changes(cfg, out: Path, man: dict, log: Callable[[str], None]) -> None:
+    """A resumed run reads its copy; an upstream file that changed or went missing is only reported."""
+    for k, ent in man.items():
+        try:
+            src, files = _live(cfg, "upstream").get(k, (None, []))
+            flat = [f for g in files for f in g] if k == "w_sweep" else files
+            if flat and _sha(flat) != ent["sha256"]:
+                log(f"init.{k} ({src}) changed since this run started; it goes on from its own copy "
+                    f"({out / PIN_DIR})")
+        except (ValueError, OSError):
+            log(f"init.{k} ({ent['source']}) is missing now; the run goes on from its own copy ({out / PIN_DIR})")
+
+
+def pin(cfg, out: str | Path, *, keep: bool = False, where: str = "config",
+        log: Callable[[str], None] | None = None):
+    """Copy the files cfg.init names into out/init/ and return `pinned(cfg, out)`.
+
+    keep (a resumed run): an existing copy stays, so the search goes on from the start it had, and the
+    upstream files are not needed; one that changed or is missing is only reported. Without keep (a fresh
+    run) the copy is made anew: built beside out/init/ and renamed into place, so a kill leaves either the
+    old copy or the new one, never a part."""
+    out = Path(out)
+    man = read_manifest(out)
+    if keep and man is not None:
+        if log is not None:
+            _report_changes(cfg, out, man, log)
+        return pinned(cfg, out)
+    live = _live(cfg, where)
+    if keep and log is not None and live:
+        log(f"{out} has no pinned init (a run from before pinning): pinning the current files of [init]; if "
+            "they changed since its generation 0, the resumed search is not the one it would have been")
+    out.mkdir(parents=True, exist_ok=True)
+    root = out / PIN_DIR
+    tmp = Path(tempfile.mkdtemp(prefix=".init-new-", dir=out))
+    try:
+        (tmp / MANIFEST).write_text(json.dumps(_copy_into(tmp, live), indent=2) + "\n")
+        old = out / f".init-old-{tmp.name.removeprefix('.init-new-')}"
+        if root.exists():
+            os.replace(root, old)
+        os.replace(tmp, root)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    shutil.rmtree(old, ignore_errors=True)
     return pinned(cfg, out)

@@ -89,8 +89,9 @@ def source_hash(res: Path, speedmap: bool = False) -> str:
     res = Path(res)
     files = ([res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json"]
              + sorted(res.glob("best_dc*.json")) + ([res / "speedmap.json"] if speedmap else []))
-    try:
-        k = json.loads((res / "config.resolved.json").read_text()).get("init", {}).get("K")
+    try:  # the K the dc result runs on: its pinned copy (experiments.pinning), else the config's file
+        from experiments import pinning
+        k = pinning.pinned(load_config(res), res).init.K
         if k and any(res.glob("best_dc*.json")):
             files.append(Path(k))
     except (OSError, ValueError):

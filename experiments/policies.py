@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -181,7 +182,7 @@ def refine_config(cfg, hold_speeds: Sequence[float] = HOLD_SPEEDS, name: str | N
     """A K-search config: `cfg`'s schedules (acc, dec) plus one constant "hold" schedule [v, v] per
     hold speed (same switch time), so Eq. (3) also scores the steady speed at each of them. population,
     generations: the refinement's (so a replay of the refined folder uses its batch layout). The holds of
-    an earlier refinement (labels "hold…") are replaced, not stacked, so a refined result can be refined
+    an earlier refinement (labels "hold2.40", …) are replaced, not stacked, so a refined result can be refined
     again over other speeds at the cost of its own schedules only."""
     from experiments import config as config_mod
     if cfg.search == "w" or not cfg.schedule:
@@ -190,7 +191,7 @@ def refine_config(cfg, hold_speeds: Sequence[float] = HOLD_SPEEDS, name: str | N
     t_sw = list(cfg.schedule[0].t_switch)
     holds = [{"label": f"hold{v:.2f}", "v_tgt": [float(v)] * n_seg, "t_switch": t_sw} for v in hold_speeds]
     d = cfg.model_dump(mode="json")
-    own = [s for s in d["schedule"] if not str(s.get("label") or "").startswith("hold")]
+    own = [s for s in d["schedule"] if not re.fullmatch(r"hold\d+\.\d\d", str(s.get("label") or ""))]
     base = cfg.name if cfg.name.endswith("_Kf") else f"{cfg.name}_Kf"
     d.update(name=name or base, search="K", dc=None, init={**d["init"], "dc": None}, schedule=own + holds)
     d.update({k: v for k, v in (("population", population), ("generations", generations)) if v is not None})
@@ -228,6 +229,8 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
             "branch": costs.BRANCH_NAMES[int(st.best_branch[0])]}
     out = Path(out)
     checkpoint.write_atomic(out / "config.resolved.json", cfg.model_dump_json(indent=2) + "\n")
+    from experiments import pinning
+    pinning.pin(cfg, out)  # its [init] (the w rows Fig. 4 shows beside it), as every result keeps it
     checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(km.policy(z), names), "meta": meta})
     save(out / "speedmap.json", km.speedmap(z), meta)
     return meta

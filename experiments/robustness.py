@@ -285,8 +285,10 @@ def _floats(s: str) -> list[float]:
             a, b, st = (float(x) for x in parts)
             if not st > 0 or b < a:
                 raise argparse.ArgumentTypeError(f"{s!r}: need start <= stop and step > 0 in start:stop:step")
-            n = int(math.floor((b - a) / st + 1e-9)) + 1
-            out = [round(a + k * st, 6) for k in range(n)]
+            n = (b - a) / st + 1e-9
+            if not n < 1000:
+                raise argparse.ArgumentTypeError(f"{s!r}: at most 1000 speeds (a finite stop, a larger step)")
+            out = [round(a + k * st, 6) for k in range(int(math.floor(n)) + 1)]
         else:
             out = [float(x) for x in s.split(",") if x.strip()]
     except ValueError:
@@ -310,6 +312,18 @@ def _ints(s: str) -> list[int]:
     if not out or min(out) < 0:
         raise argparse.ArgumentTypeError(f"{s!r}: give seeds as 'first-last' (first <= last) or 'a,b,c', each >= 0")
     return out
+
+
+def _at_least(lo: int):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{s!r} is not an int") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {s}")
+        return v
+    return parse
 
 
 def _positive(kind):
@@ -349,6 +363,10 @@ def cmd_speedmap(args) -> int:
     res = res.parent if res.is_file() else res
     out = Path(args.out) if args.out else res
     targets = args.targets
+    if args.refine_generations:  # the refinement's config is checked before hours of calibration, not after
+        policies.refine_config(policies.load_policy(res, speedmap=False, use_dc=False).cfg,
+                               args.hold_speeds or policies.HOLD_SPEEDS, population=args.refine_population,
+                               generations=args.refine_generations)
     terrain, seeds = "flat", (0,)
     if args.terrain == "result":  # the course the result was searched on (first seed)
         c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
@@ -410,9 +428,9 @@ def add_commands(sub) -> None:
     s.add_argument("--use-dc", action="store_true", help="keep a dc result's Δc in the calibration rollouts")
     s.add_argument("--terrain", choices=("flat", "result"), default="flat",
                    help="calibrate on flat ground (default) or on the result's own course (its first seed)")
-    s.add_argument("--refine-generations", type=int, default=0,
+    s.add_argument("--refine-generations", type=_at_least(0), default=0,
                    help="then CMA-ES over K and f together for N generations (writes OUT/refined/)")
-    s.add_argument("--refine-population", type=_positive(int), default=16)
+    s.add_argument("--refine-population", type=_at_least(4), default=16)
     s.add_argument("--hold-speeds", type=_floats, help="constant-speed schedules the refinement also scores (default 2.4:3.9:0.3)")
     s.add_argument("--out", help="output folder (default: the result folder)")
     s.set_defaults(func=cmd_speedmap)

@@ -88,6 +88,12 @@ def test_nested_values_of_the_wrong_type_are_refused_but_an_integer_is_a_float(t
     assert config.load(write(tmp_path, MINIMAL + "t_sim = 10\n")).t_sim == 10.0
 
 
+def test_a_toml_date_is_refused_even_where_a_string_is_expected(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        config.load(write(tmp_path, MINIMAL + "description = 1979-05-27\n"))
+    assert "a date is not a config value" in problems(e)["description"]
+
+
 def test_out_of_range_value_states_the_allowed_range(tmp_path):
     with pytest.raises(ConfigError) as e:
         config.load(write(tmp_path, MINIMAL + "dt = 0.002\n"))

@@ -92,3 +92,34 @@ def test_a_result_without_a_pinned_init_reads_the_config_files_and_a_mismatched_
         pinning.pinned(other, tmp_path / "dc")
     man = json.loads((tmp_path / "dc" / "init" / "pinned.json").read_text())
     assert man["K"]["source"] == str(kfile) and len(man["K"]["sha256"]) == 64
+
+
+def test_a_resumed_run_needs_only_its_own_copy_when_the_upstream_file_is_gone(tmp_path):
+    _fake_sweep(tmp_path, [2.4, 3.6], ["steady", "steady"])
+    kfile = _k_result(tmp_path, 0.05)
+    cfg = _k_config(tmp_path, f'K = "{kfile}"', search="dc")
+    pinning.pin(cfg, tmp_path / "dc")
+    man = json.loads((tmp_path / "dc" / "init" / "pinned.json").read_text())
+    assert man["K"]["sha256"] == pinning._sha([tmp_path / "dc" / "init" / "K.json"])  # hashed from the copy
+    kfile.unlink()
+    said = []
+    run_cfg = pinning.pin(cfg, tmp_path / "dc", keep=True, log=said.append)
+    assert run_cfg.init.K.endswith("/dc/init/K.json") and len(said) == 1 and "missing now" in said[0]
+    assert not [p for p in (tmp_path / "dc").iterdir() if p.name.startswith(".init-")]  # no temporaries left
+
+
+def test_the_plots_staleness_hash_of_a_dc_result_follows_its_pinned_k_not_the_upstream_file(tmp_path):
+    from experiments import plots
+    _fake_sweep(tmp_path, [2.4, 3.6], ["steady", "steady"])
+    kfile = _k_result(tmp_path, 0.05)
+    cfg = _k_config(tmp_path, f'K = "{kfile}"', search="dc")
+    out = tmp_path / "dc"
+    pm = runner.build_maps(pinning.pin(cfg, out))
+    runner.export(out, cfg, runner.build_problem(cfg, _scenarios(cfg), pm), jnp.zeros((1, 1)), np.array([3.0]),
+                  np.array([1]), _fake_best_measures(), 3)
+    (out / "config.resolved.json").write_text(cfg.model_dump_json())
+    h = plots.source_hash(out)
+    _k_result(tmp_path, 0.5)  # upstream moved on: the result's recordings are not stale
+    assert plots.source_hash(out) == h
+    (out / "init" / "K.json").write_text((out / "init" / "K.json").read_text() + " ")
+    assert plots.source_hash(out) != h  # its own K did change: stale

@@ -12,6 +12,8 @@ import pytest
 
 from experiments import config, robustness, runner
 from experiments.config import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
 from optim import costs
 
 
@@ -205,3 +207,18 @@ def test_range_arguments_parse_inclusive_ranges_and_lists():
     assert a.speeds == [2.4, 2.7, 3.0] and a.seeds == [1000, 1001, 1002]
     b = cli.parser().parse_args(["speedmap", "R"])
     assert b.targets[0] == 2.4 and b.targets[-1] == 3.9 and len(b.targets) == 16 and b.hold_speeds is None
+
+
+def test_a_bad_refinement_is_refused_before_the_calibration_runs(monkeypatch, capsys):
+    from experiments import cli, policies
+    with pytest.raises(SystemExit):
+        cli.parser().parse_args(["speedmap", "R", "--refine-population", "3"])
+    assert "argument --refine-population: must be >= 4" in capsys.readouterr().err
+
+    def no_calibration(*a, **k):
+        raise AssertionError("the calibration ran before the refinement's config was checked")
+    monkeypatch.setattr(policies, "env_speed_evaluator", no_calibration)
+    args = cli.parser().parse_args(["speedmap", str(ROOT / "results" / "K_search_ladder"), "--refine-generations", "2",
+                                    "--hold-speeds", "3.0,3.0"])
+    with pytest.raises(config.ConfigError, match="distinct"):
+        args.func(args)
