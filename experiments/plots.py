@@ -36,6 +36,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from experiments import pinning
+
 TRAJ_FILE = "trajectory.npz"
 TRAJ_VERSION = 1
 DEFAULT_STRIDE = 10  # record every 10th step: 200 Hz at dt = 0.5 ms
@@ -90,7 +92,6 @@ def source_hash(res: Path, speedmap: bool = False) -> str:
     files = ([res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json"]
              + sorted(res.glob("best_dc*.json")) + ([res / "speedmap.json"] if speedmap else []))
     try:  # the K the dc result runs on: its pinned copy (experiments.pinning), else the config's file
-        from experiments import pinning
         k = pinning.pinned(load_config(res), res).init.K
         if k and any(res.glob("best_dc*.json")):
             files.append(Path(k))
@@ -541,7 +542,6 @@ def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
     if rows is None and (res / "config.resolved.json").is_file():
         cfg = load_config(res)
         if cfg.search in ("K", "dc"):
-            from experiments import pinning
             rows = _pooled_w_rows(pinning.pinned(cfg, res).init.w_sweep)  # the w rows its K started from
             kc = kcurve_for(res, record=record, progress=progress)
     if not rows and kc is None:

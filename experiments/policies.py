@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import pinning
 from optim.speedmap import ACCEPT, DEFAULT_TARGETS, ConstantW, MappedPolicy, SpeedMap, load, refine_problem, save, steady_speed
 
 
@@ -80,7 +81,6 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
             raise ValueError("a speed map applies to a K policy, not to a one-speed w result")
         base, speeds, smap = ConstantW(w0=jnp.asarray(runner.load_w(res / "best_w.json"))), cfg.speeds, None
     else:
-        from experiments import pinning
         kfile = res / "best_K.json" if cfg.search == "K" else Path(pinning.pinned(cfg, res).init.K)
         if not kfile.is_file():
             raise ValueError(f"{res}: the K policy file {kfile} is missing")
@@ -229,7 +229,6 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
             "branch": costs.BRANCH_NAMES[int(st.best_branch[0])]}
     out = Path(out)
     checkpoint.write_atomic(out / "config.resolved.json", cfg.model_dump_json(indent=2) + "\n")
-    from experiments import pinning
     pinning.pin(cfg, out)  # its [init] (the w rows Fig. 4 shows beside it), as every result keeps it
     checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(km.policy(z), names), "meta": meta})
     save(out / "speedmap.json", km.speedmap(z), meta)

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import pinning
 from experiments.config import Config
 from optim import checkpoint, costs, maps
 from optim.search import Problem
@@ -237,7 +238,6 @@ def result_maps(cfg: Config, out: Path):
     if cfg.search == "K":
         pol = maps.k_from_dict(json.loads((out / "best_K.json").read_text()), space, names)
         return maps.stack([maps.KMap.around(pol)])
-    from experiments import pinning
     pol = _base_policy(pinning.pinned(cfg, out), space, names)  # the K this run started from
     return maps.stack([maps.DcMap.build(pol, strat, maps.dc_from_dict(json.loads((out / dc_file(cfg, i)).read_text())))
                        for i, (strat, _) in enumerate(cfg.dc_groups())])

@@ -24,6 +24,13 @@ def problems(excinfo) -> dict[str, str]:
     return dict(excinfo.value.problems)
 
 
+def refused(tmp_path: Path, text: str) -> dict[str, str]:
+    """{key: message} of the ConfigError that loading `text` must raise."""
+    with pytest.raises(ConfigError) as e:
+        config.load(write(tmp_path, text))
+    return problems(e)
+
+
 def test_every_paper_search_has_a_valid_config():
     assert PAPER_CONFIGS <= set(config.available())
     for name in config.available():
@@ -76,31 +83,25 @@ def test_wrong_type_names_the_key_and_the_value(tmp_path):
                                        ("generations = 10.0", "generations"), ('checkpoint_every = "5"', "checkpoint_every"),
                                        ('t_sim = "10"', "t_sim")])
 def test_a_value_of_the_wrong_type_is_refused_not_converted(tmp_path, line, key):
-    with pytest.raises(ConfigError) as e:
-        config.load(write(tmp_path, MINIMAL + line + "\n"))
-    assert key in problems(e) and "valid" in problems(e)[key]
+    p = refused(tmp_path, MINIMAL + line + "\n")
+    assert key in p and "valid" in p[key]
 
 
 def test_nested_values_of_the_wrong_type_are_refused_but_an_integer_is_a_float(tmp_path):
-    with pytest.raises(ConfigError) as e:
-        config.load(write(tmp_path, MINIMAL + '[terrain]\nkind = "rough"\nseeds = [true]\n'))
-    assert "terrain.seeds.0" in problems(e)
+    assert "terrain.seeds.0" in refused(tmp_path, MINIMAL + '[terrain]\nkind = "rough"\nseeds = [true]\n')
     assert config.load(write(tmp_path, MINIMAL + "t_sim = 10\n")).t_sim == 10.0
 
 
 def test_a_toml_date_is_refused_even_where_a_string_is_expected(tmp_path):
-    with pytest.raises(ConfigError) as e:
-        config.load(write(tmp_path, MINIMAL + "description = 1979-05-27\n"))
-    assert "a date is not a config value" in problems(e)["description"]
+    assert "a date is not a config value" in refused(tmp_path, MINIMAL + "description = 1979-05-27\n")["description"]
 
 
 def test_out_of_range_value_states_the_allowed_range(tmp_path):
     with pytest.raises(ConfigError) as e:
         config.load(write(tmp_path, MINIMAL + "dt = 0.002\n"))
     assert "less than or equal to 0.0005" in problems(e)["dt"]
-    with pytest.raises(ConfigError) as e:  # in range, but no whole number of steps per neural delay
-        config.load(write(tmp_path, MINIMAL + "dt = 4e-4\n"))
-    assert "dt must divide 0.5 ms" in problems(e)["dt"] and "0.0004" in problems(e)["dt"]
+    msg = refused(tmp_path, MINIMAL + "dt = 4e-4\n")["dt"]  # in range, but no whole number of steps per delay
+    assert "dt must divide 0.5 ms" in msg and "0.0004" in msg
     assert config.load(write(tmp_path, MINIMAL + "dt = 2.5e-4\n")).dt == 2.5e-4
     with pytest.raises(ConfigError) as e:
         config.load(write(tmp_path, 'name = "t"\nsearch = "w"\nv_tgt = [3.0, 12.0]\n'))
