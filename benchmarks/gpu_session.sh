@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device command: the GPU benchmark rows (benchmarks/gpu_bench.sh, BENCH=0 skips them), then a
 # checkpointed slice of the 26-speed w sweep, packed into $OUT as soon as the search stops so it comes
-# back even if a later stage is cut. At most 8 files come back.
+# back even if a later stage is cut. At most 8 files come back, so the benchmark JSONs travel as bench.tgz.
 # Usage (on the device, repo root, carrying .whl and, if present, .jax_cache_gpu and results/w_sweep):
 #   bash benchmarks/gpu_session.sh [w_sweep_minutes (default 3; 0 = none)]
 # RESUME=1 continues a carried results/w_sweep (checkpoints) instead of starting it.
@@ -16,7 +16,11 @@ if [ "${BENCH:-1}" != 0 ]; then
   stage 40 planar_u4 $B --backend planar --batches 4096 --unroll 4 $C --label "gpu planar unroll 4"
   XLA_FLAGS="--xla_gpu_enable_command_buffer=" stage 35 planar_nocb $B --backend planar --batches 4096 \
     --unroll 1 $C --label "gpu planar, command buffers off"
+  stage 45 kernels $B --count-kernels --backend planar --profile-batch 1088 --cache-dir .jax_cache_gpu \
+    --no-mujoco --label "kernels planar"
   } 2>&1 | tee "$OUT/bench_log.txt"
+  # one archive: at most 8 files come back from a device command
+  (cd "$OUT" && tar czf bench.tgz ./*.json bench_log.txt && rm -f ./*.json bench_log.txt)
 fi
 if [ "$W_MIN" != 0 ]; then
   # --max-minutes stops it checkpointed; the outer timeout is a backstop (compile + one generation)

@@ -17,18 +17,22 @@ penetration (k/v_max ~ 2.6e6 N s/m per m), f must be taken at v', and because it
 step is a small complementarity problem, not a linear solve: taking the linearisation everywhere
 (as `skeleton.integrate` does) lets a point that separates faster than v_max pull the body down.
 
-Method (docs/model.md): the contact-space form. With W = J M^-1 J^T (m x m) and the free velocity
-u_free = J (v + dt M^-1 r), u' = u_free + dt W f. An active-set iteration fixes each row's mode
-(normal on/off; tangential free or held at +-mu f_n), solves the m x m linear system of that
-mode set, and re-reads the modes from the law at the resulting u'. After N_ITER rounds the forces
-are projected onto the admissible set (a no-op once the modes have settled) and the velocity is
-advanced with exactly those forces, so what is applied is what the caller records.
+Method (docs/model.md): an active-set iteration fixes each row's mode (normal on/off; tangential
+free or held at +-mu f_n), solves the linear system of that mode set, and re-reads the modes from
+the law at the resulting u' = J v'. A mode set makes f affine in v', so its system is written in
+generalised coordinates, (M + dt J^T (I + h) B J) v' = M v + dt (r + J^T (I + h) c), NQ x NQ (9)
+whatever the number of rows m (14); the contact-space form (I + dt B W) f = ..., W = J M^-1 J^T,
+is the same system and cost 17 % more per env step on the CPU (benchmarks/NOTES.md). After N_ITER
+rounds the forces are projected onto the admissible set (a no-op once the modes have settled) and
+the velocity is advanced with exactly those forces, so what is applied is what the caller records.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from neuromech import dense
 
 N_ITER = 4  # active-set rounds; a running gait settles in <= 3 (tests/test_contact.py counts them)
 
@@ -66,35 +70,52 @@ def _modes(rows: Rows, u_n, u_t):
     return on, cap
 
 
-def _solve_modes(rows: Rows, w, u_free, dt, on, cap):
-    """Forces (m,) of one mode set: f = c + g u + h f_n, u = u_free + dt w f (a linear m x m system)."""
-    n_u, n_c = rows.a_n.shape[0], rows.a_t.shape[0]
+def _mode_law(rows: Rows, on, cap):
+    """The forces of one mode set as an affine map of u = J v': f = (I + h)(c + g u).
+
+    c, g (m,): each active row's own law (off rows and held tangential rows 0); couple (n_c,): a held
+    tangential row takes couple * (its normal's force). h (the coupling) is nilpotent (it maps normal
+    forces onto tangential rows only), so (I - h)^-1 = I + h."""
     free_t = cap == 0.0
     c = jnp.concatenate([jnp.where(on, rows.a_n, 0.0), jnp.where(free_t, rows.a_t, 0.0)])
     g = -jnp.concatenate([jnp.where(on, rows.b_n, 0.0), jnp.where(free_t, rows.b_t, 0.0)])
-    couple = cap * rows.mu  # a held tangential row: f_t = +-mu f_n of its point
-    m = n_u + n_c
-    h = jnp.zeros((m, m), w.dtype).at[n_u + jnp.arange(n_c), jnp.arange(n_c)].set(couple)
-    lhs = jnp.eye(m, dtype=w.dtype) - h - dt * g[:, None] * w
-    return jnp.linalg.solve(lhs, c + g * u_free)
+    return c, g, cap * rows.mu
+
+
+def _couple(n_u: int, x: jnp.ndarray, couple: jnp.ndarray) -> jnp.ndarray:
+    """(I + h) x for x (m, ...): adds couple[i] x[i] (normal row i) to tangential row n_u + i."""
+    n_c = couple.shape[0]
+    extra = couple.reshape((n_c,) + (1,) * (x.ndim - 1)) * x[:n_c]
+    return x + jnp.concatenate([jnp.zeros((n_u,) + x.shape[1:], x.dtype), extra])
+
+
+def _solve_modes(rows: Rows, jac, mass, p_free, dt, on, cap):
+    """End-of-step velocity (NQ,) and forces (m,) of one mode set, in generalised coordinates:
+    M v' = p_free + dt J^T f with f = (I + h)(c + g J v'), i.e.
+    (M - dt J^T (I + h) diag(g) J) v' = p_free + dt J^T (I + h) c, one NQ x NQ solve (NQ = 9 < m = 14)."""
+    n_u = rows.a_n.shape[0]
+    c, g, couple = _mode_law(rows, on, cap)
+    gj = _couple(n_u, g[:, None] * jac, couple)  # (m, NQ) = (I + h) diag(g) J
+    lhs = mass - dt * (jac.T @ gj)
+    v = dense.solve(lhs, p_free + dt * (jac.T @ _couple(n_u, c, couple)))
+    return v, _couple(n_u, c, couple) + gj @ v
 
 
 def step(mass: jnp.ndarray, r: jnp.ndarray, qvel: jnp.ndarray, rows: Rows, dt: float,
          n_iter: int = N_ITER) -> Solution:
-    """One implicit step: mass (NQ, NQ), r (NQ,) generalised forces minus bias without the rows."""
+    """One implicit step: mass (NQ, NQ), r (NQ,) generalised forces minus bias without the rows.
+
+    The active set starts cold, every engaged normal row on and every tangential row free: starting
+    the caps from the last step's forces settled worse (benchmarks/NOTES.md)."""
     n_u = rows.a_n.shape[0]
     jac = jnp.concatenate([rows.jac_n, rows.jac_t])  # (m, NQ)
-    chol = jax.scipy.linalg.cho_factor(mass)
-    minv_jt = jax.scipy.linalg.cho_solve(chol, jac.T)  # (NQ, m)
-    v_free = qvel + dt * jax.scipy.linalg.cho_solve(chol, r)
-    w = jac @ minv_jt
-    u_free = jac @ v_free
+    p_free = mass @ qvel + dt * r  # momentum the step reaches without the rows
 
     # a Python loop, unrolled at trace time: n_iter is small and a while loop costs a launch per round on GPU
     on, cap = rows.a_n > 0.0, jnp.zeros_like(rows.a_t)
     for _ in range(n_iter):
-        f = _solve_modes(rows, w, u_free, dt, on, cap)
-        u = u_free + dt * (w @ f)
+        v, f = _solve_modes(rows, jac, mass, p_free, dt, on, cap)
+        u = jac @ v
         on_next, cap_next = _modes(rows, u[:n_u], u[n_u:])
         settled = jnp.all(on_next == on) & jnp.all(cap_next == cap)
         on, cap = on_next, cap_next
@@ -103,5 +124,7 @@ def step(mass: jnp.ndarray, r: jnp.ndarray, qvel: jnp.ndarray, rows: Rows, dt: f
     lim = rows.mu * f_n[:n_c]
     f_t = jnp.clip(f[n_u:], -lim, lim)
     f_all = jnp.concatenate([f_n, f_t])
-    return Solution(qvel=v_free + dt * (minv_jt @ f_all), f_n=f_n, f_t=f_t, settled=settled)
+    # the velocity of exactly the projected forces (a no-op on v once the modes have settled)
+    v_out = dense.solve_spd(mass, p_free + dt * (jac.T @ f_all))
+    return Solution(qvel=v_out, f_n=f_n, f_t=f_t, settled=settled)
 
