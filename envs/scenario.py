@@ -39,6 +39,7 @@ class Scenario:
       push_start:(n_seg,) s, push window start per segment
       push_end:  (n_seg,) s, push window end per segment
       v_start:   () m/s, forward speed of the running start (`envs.rollout.reset`)
+      pose_jitter: (2, 3) rad, added to the start pose's inner angles [hip, knee, ankle] per leg
     """
 
     v_tgt: jnp.ndarray
@@ -50,6 +51,7 @@ class Scenario:
     push_start: jnp.ndarray
     push_end: jnp.ndarray
     v_start: jnp.ndarray
+    pose_jitter: jnp.ndarray
 
     @property
     def n_seg(self) -> int:
@@ -76,7 +78,7 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
          settle: float = 4.0, rough_seed: int | None = None, rough_start: float = 10.0,
          push_f: Sequence[float] | None = None, push_start: Sequence[float] | None = None,
          push_end: Sequence[float] | None = None, v_start: float = V_START,
-         rough_amp: float = terrain_mod.ROUGH_AMP) -> Scenario:
+         rough_amp: float = terrain_mod.ROUGH_AMP, pose_jitter_deg: Sequence[float] | None = None) -> Scenario:
     """Build a scenario on the host.
 
     v_avg windows: each segment is averaged from `settle` s after its start to its end (t_end for
@@ -84,6 +86,7 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
     `rough_seed=None` gives flat ground; otherwise a 10 m section of +-2 cm roughness from the seed
     starting at `rough_start` m (paper §II-C); `rough_amp` m is its height bound.
     v_start (m/s): forward speed of the running start.
+    pose_jitter_deg (6,) degrees: added to the start pose's inner angles (right hip, knee, ankle, left ...).
     """
     v = np.asarray(v_tgt, dtype=np.float32).reshape(-1)
     n = v.size
@@ -106,7 +109,18 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
     return Scenario(v_tgt=jnp.asarray(v), seg_start=jnp.asarray(starts), win_start=jnp.asarray(w0),
                     win_end=jnp.asarray(ends), terrain=jnp.asarray(h, jnp.float32),
                     push_f=jnp.asarray(seg(push_f, 0.0)), push_start=jnp.asarray(seg(push_start, 0.0)),
-                    push_end=jnp.asarray(seg(push_end, 0.0)), v_start=jnp.asarray(v_start, jnp.float32))
+                    push_end=jnp.asarray(seg(push_end, 0.0)), v_start=jnp.asarray(v_start, jnp.float32),
+                    pose_jitter=jnp.asarray(_pose_jitter(pose_jitter_deg), jnp.float32))
+
+
+def _pose_jitter(deg: Sequence[float] | None) -> np.ndarray:
+    """(2, 3) rad from 6 degrees (or None: zeros)."""
+    if deg is None or len(deg) == 0:
+        return np.zeros((2, 3), np.float32)
+    a = np.asarray(deg, np.float64).reshape(-1)
+    if a.size != 6 or not np.all(np.isfinite(a)):
+        raise ValueError(f"pose_jitter_deg needs 6 finite angles (right hip, knee, ankle, left ...), got {list(deg)}")
+    return (np.deg2rad(a)).reshape(2, 3).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +131,8 @@ class ScenarioSpec:
     t_end s, the rollout's length; settle s, the v_avg window starts this long after a segment starts;
     rough_seed: None for flat ground, else the seed of the rough section starting at rough_start m,
     rough_amp m its height bound; push_f/push_start/push_end (n_seg,) N, s, s (zero-padded; () = no
-    push); v_start m/s, forward speed of the running start.
+    push); v_start m/s, forward speed of the running start; pose_jitter_deg (6,) degrees added to
+    the start pose's inner angles (() = none).
     """
 
     label: str
@@ -132,13 +147,14 @@ class ScenarioSpec:
     push_end: tuple[float, ...] = ()
     v_start: float = V_START
     rough_amp: float = terrain_mod.ROUGH_AMP
+    pose_jitter_deg: tuple[float, ...] = ()
 
     def make(self) -> Scenario:
         """This spec as a `Scenario` (no leading axis)."""
         return make(self.v_tgt, self.seg_start, t_end=self.t_end, settle=self.settle,
                     rough_seed=self.rough_seed, rough_start=self.rough_start, push_f=self.push_f or None,
                     push_start=self.push_start or None, push_end=self.push_end or None,
-                    v_start=self.v_start, rough_amp=self.rough_amp)
+                    v_start=self.v_start, rough_amp=self.rough_amp, pose_jitter_deg=self.pose_jitter_deg or None)
 
 
 def stack(specs: Sequence[ScenarioSpec]) -> Scenario:

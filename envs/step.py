@@ -151,7 +151,7 @@ def reset(ec: EnvConsts, sc: Scenario, pose: Pose = Pose(), vx=None) -> EnvState
     q, qd = pose.qpos_qvel(ec.body.seg)
     if vx is not None:
         qd = jnp.asarray(qd, dtype=jnp.result_type(float)).at[0].set(vx)
-    ps = physics.init_state(ec.phys, q, qd)
+    ps = physics.init_state(ec.phys, _jittered(ec, jnp.asarray(q, ec.phys.mtu.l_opt.dtype), sc.pose_jitter), qd)
     sd, _ = physics.sense(ec.phys, ps, sc.terrain)
     ps = ps.replace(con=sd.con)
     sample = sensors.pack(_sensor_sample(ec, ps, sd))
@@ -161,6 +161,15 @@ def reset(ec: EnvConsts, sc: Scenario, pose: Pose = Pose(), vx=None) -> EnvState
     return EnvState(phys=ps, ctrl=reflex.init_state(), ring_aff=delay.init(sample, ec.n_aff),
                     ring_eff=delay.init(stim0, ec.n_eff), meas=measures.init(info0, sc),
                     phase=jnp.zeros((2,), jnp.int32), t=jnp.asarray(0, jnp.int32), done=jnp.asarray(False))
+
+
+def _jittered(ec: EnvConsts, q: jnp.ndarray, jitter: jnp.ndarray) -> jnp.ndarray:
+    """q (9,) with the inner angles moved by jitter (2, 3) rad, shifted so that the lowest contact point
+    keeps its clearance and the rearmost its x. Zero jitter returns q exactly (the shifts are the
+    difference of two identical computations), so unjittered columns replay bit for bit."""
+    q1 = q.at[3:9].add(jnp.reshape(jitter * jnp.asarray(skeleton.INNER_SIGN, q.dtype), (-1,)))
+    p0, p1 = skeleton.points(ec.body.seg, q)[:4], skeleton.points(ec.body.seg, q1)[:4]
+    return q1.at[0].add(jnp.min(p0[:, 0]) - jnp.min(p1[:, 0])).at[1].add(jnp.min(p0[:, 1]) - jnp.min(p1[:, 1]))
 
 
 def step(ec: EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario, s: EnvState) -> EnvState:

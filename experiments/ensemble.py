@@ -1,8 +1,9 @@
 """The ensemble of perturbed courses a candidate runs on (config `[robust]`, docs/search.md §Robust gaits).
 
 Every scenario of a search becomes E member scenarios, one per course: its own rough terrain (a seed
-from `seeds`, or `members` seeds drawn from `seed`) of height bound `roughness`, and a start speed
-jittered by up to `start_speed_jitter_pct` percent. The same E courses serve every scenario of a run
+from `seeds`, or `members` seeds drawn from `seed`) of height bound `roughness`, a start speed
+jittered by up to `start_speed_jitter_pct` percent and start inner angles (hip, knee, ankle of each
+leg) jittered by up to `joint_angle_jitter_deg` degrees each. The same E courses serve every scenario of a run
 (common random numbers), and they follow from the config alone, so a resumed run scores on the very
 same ensemble. The members are scenario columns of the one batched rollout (`envs.rollout.evaluate`);
 `optim.search` aggregates a candidate's E members per scenario: the worst Eq. (2)/(3) branch decides,
@@ -23,7 +24,8 @@ from envs.scenario import ScenarioSpec
 class Robust(BaseModel):
     """`[robust]`: members (count) or seeds (explicit terrain seeds), roughness m (0: flat courses; None:
     the config's terrain.amp),
-    start_speed_jitter_pct % (uniform in +-pct of each scenario's start speed), seed (of the draws)."""
+    start_speed_jitter_pct % (uniform in +-pct of each scenario's start speed), joint_angle_jitter_deg
+    degrees (uniform in +-deg on each of the 6 start inner angles), seed (of the draws)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
@@ -31,6 +33,7 @@ class Robust(BaseModel):
     seeds: tuple[Annotated[int, Field(ge=0, lt=2**31)], ...] | None = Field(None, min_length=1, max_length=256)
     roughness: float | None = Field(None, ge=0.0, le=0.1)  # m; None: the config's terrain.amp
     start_speed_jitter_pct: float = Field(0.0, ge=0.0, le=50.0)  # %
+    joint_angle_jitter_deg: float = Field(0.0, ge=0.0, le=10.0)  # degrees
     seed: int = Field(0, ge=0, lt=2**31)
 
     @pydantic.model_validator(mode="after")
@@ -43,12 +46,16 @@ class Robust(BaseModel):
     def n_members(self) -> int:
         return self.members if self.seeds is None else len(self.seeds)
 
-    def courses(self) -> list[tuple[int | None, float]]:
-        """(terrain seed or None for flat, start-speed factor) of each member."""
+    def courses(self) -> list[tuple[int | None, float, tuple[float, ...]]]:
+        """(terrain seed or None for flat, start-speed factor, 6 start-angle offsets in degrees or ())
+        of each member. The angle draws come after the others, so adding them leaves those unchanged."""
         rng = np.random.default_rng(self.seed)
         seeds = (rng.integers(0, 2**31, self.n_members).tolist() if self.seeds is None else list(self.seeds))
         jitter = rng.uniform(-1.0, 1.0, self.n_members) * self.start_speed_jitter_pct / 100.0
-        return [(None if self.roughness == 0.0 else int(s), float(1.0 + j)) for s, j in zip(seeds, jitter)]
+        angles = rng.uniform(-1.0, 1.0, (self.n_members, 6)) * self.joint_angle_jitter_deg
+        pose = [tuple(round(float(x), 9) for x in a) if self.joint_angle_jitter_deg > 0 else () for a in angles]
+        return [(None if self.roughness == 0.0 else int(s), float(1.0 + j), p)
+                for s, j, p in zip(seeds, jitter, pose)]
 
 
 def _amp(spec: ScenarioSpec, robust: Robust) -> float:
@@ -59,5 +66,5 @@ def expand(spec: ScenarioSpec, robust: Robust) -> tuple[ScenarioSpec, ...]:
     """The E member scenarios of `spec` (labels `<label>_m<e>`)."""
     return tuple(dataclasses.replace(spec, label=f"{spec.label}_m{e}", rough_seed=s,
                                      rough_amp=_amp(spec, robust),
-                                     v_start=round(spec.v_start * f, 9))
-                 for e, (s, f) in enumerate(robust.courses()))
+                                     v_start=round(spec.v_start * f, 9), pose_jitter_deg=p)
+                 for e, (s, f, p) in enumerate(robust.courses()))

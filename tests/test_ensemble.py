@@ -85,3 +85,33 @@ def test_a_search_over_an_ensemble_ranks_a_candidate_falling_on_one_member_last(
     assert int(b[0, 0]) == costs.FALL and np.all(np.asarray(b[0, 1:]) == costs.STEADY)
     assert float(J[0, 0]) > float(np.max(np.asarray(J[0, 1:])))
     assert m.fallen.shape == (1, 4, E)  # every member's measures are kept
+
+
+def test_start_angle_jitter_moves_each_members_pose_and_keeps_its_clearance(tmp_path):
+    from envs import rollout, scenario, step as st
+    from neuromech import skeleton
+
+    cfg = robust_cfg(tmp_path, "members = 3\njoint_angle_jitter_deg = 1.0\nseed = 2")
+    specs = cfg.scenario_specs()[0]
+    offs = np.array([s.pose_jitter_deg for s in specs])
+    assert offs.shape == (3, 6) and np.all(np.abs(offs) <= 1.0) and len({tuple(o) for o in offs}) == 3
+    # the angle draws come after the others: the courses are those of the same config without them
+    plain = robust_cfg(tmp_path, "members = 3\nseed = 2").scenario_specs()[0]
+    assert [s.rough_seed for s in specs] == [s.rough_seed for s in plain]
+
+    ec = st.EnvConsts.build(backend="planar")
+    base = [p for p in plain][:1] + list(specs)
+    s0 = rollout.reset(ec, scenario.stack(base))
+    phi = np.asarray(jnp.stack([skeleton.inner_angles(q) for q in s0.phys.qpos]))  # (4, 2, 3) rad
+    np.testing.assert_allclose(np.rad2deg(phi[1:] - phi[0]), offs.reshape(3, 2, 3), atol=1e-4)
+    pts = np.asarray(jnp.stack([skeleton.points(ec.body.seg, q)[:4] for q in s0.phys.qpos]))
+    np.testing.assert_allclose(pts[:, :, 1].min(axis=1), pts[0, :, 1].min(), atol=1e-6)  # same clearance
+    # zero jitter is exactly the unjittered start, so stored results replay bit for bit
+    q_plain = rollout.reset(ec, scenario.stack(plain[:1])).phys.qpos
+    assert np.array_equal(np.asarray(q_plain[0]), np.asarray(s0.phys.qpos[0]))
+
+
+def test_a_pose_jitter_of_the_wrong_length_is_named():
+    from envs import scenario
+    with pytest.raises(ValueError, match="pose_jitter_deg needs 6"):
+        scenario.make([3.0], t_end=4.0, pose_jitter_deg=[1.0, 2.0])
