@@ -8,6 +8,9 @@ column is compared with the finest dt (the reference); the default dt of the mod
 whose measures all lie within TOL of it.
 
     python benchmarks/dt_convergence.py results/w_3ms_stage1/best_w.json --v 3.0 --t 10 --md out.md
+    python benchmarks/dt_convergence.py results/w_3ms_rough/best_w.json --rows 0.5:1:1,0.5:1:8,0.125:1:8
+
+--rows lists dt_ms:plant_substeps:muscle_substeps in the table's order; the last row is the reference.
 """
 from __future__ import annotations
 
@@ -51,8 +54,8 @@ def _stances(fz_leg: np.ndarray, dt: float, t0: float):
 
 
 def measure(w: np.ndarray, v: float, t_end: float, settle: float, dt: float, backend: str,
-            th: costs.Thresholds, substeps: int = 1) -> dict:
-    ec = st.EnvConsts.build(dt=dt, backend=backend, substeps=substeps)
+            th: costs.Thresholds, substeps: int = 1, muscle_substeps: int = 1) -> dict:
+    ec = st.EnvConsts.build(dt=dt, backend=backend, substeps=substeps, muscle_substeps=muscle_substeps)
     sc = scenario.make([v], t_end=t_end, settle=settle)
     n = int(round(t_end / dt))
     traj, m = jax.jit(lambda w: rollout.record(ec, w, jnp.zeros(5), sc, n, 1))(jnp.asarray(w, jnp.float32))
@@ -75,12 +78,12 @@ def measure(w: np.ndarray, v: float, t_end: float, settle: float, dt: float, bac
             ratios = [total[a:b].sum() * dt / (weight * (b - a) * dt) for a, b in zip(tds[:-1], tds[1:])
                       if not done[b]]
     n_steps_win = int(np.sum(np.asarray(m.n_steps_win)))
-    win = float(sc.win_end[0] - sc.win_start[0])
     nan = float("nan")
     return {
         "dt_ms": dt * 1e3, "fallen": bool(m.fallen), "branch": int(branch), "J": float(J),
         "v_avg": float(m.v_avg[0]), "step_len": float(m.step_len_mean[0]),
-        "step_freq": n_steps_win / win if n_steps_win else nan,
+        # v / step length, not steps counted in the window: a count moves in whole steps (1/6 s^-1 = 5 %)
+        "step_freq": float(m.v_avg[0]) / float(m.step_len_mean[0]) if n_steps_win else nan,
         "contact_ms": 1e3 * float(np.mean(contact)) if contact else nan,
         "vgrf_peak_bw": float(np.mean(peaks)) if peaks else nan,
         "vgrf_peak_pct": float(np.mean(peak_pct)) if peak_pct else nan,
@@ -91,14 +94,16 @@ def measure(w: np.ndarray, v: float, t_end: float, settle: float, dt: float, bac
 
 def table(rows: list[dict]) -> str:
     ref = rows[-1]
-    head = ("| dt (ms) | plant substeps | branch | v_avg (m/s) | step length (m) | step freq (1/s) | contact (ms) | vGRF peak (BW) "
+    head = ("| dt (ms) | plant substeps | muscle substeps | branch | v_avg (m/s) | step length (m) | step freq (1/s) | contact (ms) | vGRF peak (BW) "
             "| peak at (% stance) | ∫F_z dt / (BW T) | C_E (J/(kg m)) | J |")
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['dt_ms']:g} | {r.get('substeps', 1)} | {r['error']} |" + " |" * 9)
+            lines.append(f"| {r['dt_ms']:g} | {r.get('substeps', 1)} | {r.get('muscle_substeps', 1)} | {r['error']} |"
+                         + " |" * 9)
             continue
-        cells = [f"{r['dt_ms']:g}", str(r.get("substeps", 1)), costs_branch_name(r["branch"])]
+        cells = [f"{r['dt_ms']:g}", str(r.get("substeps", 1)), str(r.get("muscle_substeps", 1)),
+                 costs_branch_name(r["branch"])]
         for k in KEYS:
             rel = (r[k] - ref[k]) / abs(ref[k]) if ref.get(k) not in (None, 0.0) and np.isfinite(ref[k]) else float("nan")
             mark = "" if r is ref or not np.isfinite(rel) else f" ({100 * rel:+.1f} %)"
@@ -121,7 +126,8 @@ def within(rows: list[dict], tol: float = TOL) -> list[float]:
             continue
         keys = [k for k in KEYS if k not in ("J", "vgrf_peak_pct") and np.isfinite(ref[k]) and ref[k] != 0]
         if all(abs(r[k] - ref[k]) <= tol * abs(ref[k]) for k in keys):
-            ok.append(f"{r['dt_ms']:g}" + (f" x {r['substeps']} substeps" if r.get("substeps", 1) > 1 else ""))
+            ok.append(f"{r['dt_ms']:g}" + (f" x {r['substeps']} substeps" if r.get("substeps", 1) > 1 else "")
+                      + f" ({r.get('muscle_substeps', 1)} muscle substeps)")
     return ok
 
 
@@ -134,21 +140,29 @@ def main(argv=None) -> int:
     p.add_argument("--dts", type=str, default=",".join(f"{d:g}" for d in DTS_MS), help="ms, comma list")
     p.add_argument("--backend", choices=("planar", "mjx"), default="planar")
     p.add_argument("--substeps", type=str, default="1", help="skeleton substeps per dt: one value, or one per dt")
+    p.add_argument("--muscle-substeps", type=int, default=st.physics.MUSCLE_SUBSTEPS, help="muscle substeps (with --dts)")
+    p.add_argument("--rows", type=str, default=None,
+                   help="dt_ms:substeps:muscle_substeps,... in table order, the last the reference (overrides --dts)")
     p.add_argument("--md", type=str, default=None, help="write the table as markdown here")
     p.add_argument("--json", type=str, default=None, help="write the rows as JSON here")
     a = p.parse_args(argv)
     w = wparams.load(a.w_json)
     th = costs.Thresholds(d_steady_max=1.0, min_steps=4)
     rows = []
-    dts = sorted((float(x) for x in a.dts.split(",")), reverse=True)
-    subs = [int(x) for x in a.substeps.split(",")]
-    subs = subs * len(dts) if len(subs) == 1 else subs
-    for d, ns in zip(dts, subs):
+    if a.rows:
+        spec = [tuple(x.split(":")) + ("1", "1")[: 3 - len(x.split(":"))] for x in a.rows.split(",")]
+        plan = [(float(d), int(n), int(m)) for d, n, m in spec]
+    else:
+        dts = sorted((float(x) for x in a.dts.split(",")), reverse=True)
+        subs = [int(x) for x in a.substeps.split(",")]
+        subs = subs * len(dts) if len(subs) == 1 else subs
+        plan = [(d, ns, a.muscle_substeps) for d, ns in zip(dts, subs)]
+    for d, ns, nm in plan:
         try:
-            r = measure(w, a.v, a.t, a.settle, d * 1e-3, a.backend, th, ns)
-            r["substeps"] = ns
+            r = measure(w, a.v, a.t, a.settle, d * 1e-3, a.backend, th, ns, nm)
+            r["substeps"], r["muscle_substeps"] = ns, nm
         except ValueError as e:  # e.g. a dt that does not divide the neural delays
-            r = {"dt_ms": d, "substeps": ns, "error": str(e).split(";")[0]}
+            r = {"dt_ms": d, "substeps": ns, "muscle_substeps": nm, "error": str(e).split(";")[0]}
         rows.append(r)
         print(json.dumps(r), flush=True)
     good = within([r for r in rows])

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # One device command: the GPU benchmark rows (benchmarks/gpu_bench.sh, BENCH=0 skips them), then a
-# checkpointed slice of the 26-speed w sweep, packed into $OUT as soon as the search stops so it comes
+# checkpointed slice of a search (SEARCH=config, default the 26-speed w sweep), packed into $OUT as soon as the search stops so it comes
 # back even if a later stage is cut. At most 8 files come back, so the benchmark JSONs travel as bench.tgz.
 # Usage (on the device, repo root, carrying .whl and, if present, .jax_cache_gpu and results/w_sweep):
 #   bash benchmarks/gpu_session.sh [w_sweep_minutes (default 3; 0 = none)]
-# RESUME=1 continues a carried results/w_sweep (checkpoints) instead of starting it.
+# RESUME=1 continues a carried results/$SEARCH (checkpoints); OVERWRITE=1 replaces it; POP=n sets the
+# population; OUTNAME=name writes results/name instead of results/$SEARCH.
 source experiments/device_setup.sh || exit 1
 W_MIN=${1:-3}
 if [ "${BENCH:-1}" != 0 ]; then
@@ -23,10 +24,13 @@ if [ "${BENCH:-1}" != 0 ]; then
   (cd "$OUT" && tar czf bench.tgz ./*.json bench_log.txt && rm -f ./*.json bench_log.txt)
 fi
 if [ "$W_MIN" != 0 ]; then
-  # --max-minutes stops it checkpointed; the outer timeout is a backstop (compile + one generation)
-  timeout $(( W_MIN * 60 + 80 )) python3 -m experiments.cli run w_sweep ${RESUME:+--resume} \
-    --max-minutes "$W_MIN" 2>&1 | grep -v "Failed to import warp" > "$OUT/w_sweep.log"
-  echo "w_sweep rc=${PIPESTATUS[0]}"; tail -n 15 "$OUT/w_sweep.log"
-  tar czf "$OUT/w_sweep.tgz" results/w_sweep 2>/dev/null
+  # SEARCH (default w_sweep) picks the config; --max-minutes stops it checkpointed; the outer timeout is
+  # a backstop (compile + one generation)
+  S=${SEARCH:-w_sweep}; D=results/${OUTNAME:-$S}
+  timeout $(( W_MIN * 60 + 80 )) python3 -m experiments.cli run "$S" --out "$D" ${RESUME:+--resume} \
+    ${OVERWRITE:+--overwrite} ${POP:+--population $POP} --max-minutes "$W_MIN" 2>&1 \
+    | grep -v "Failed to import warp" > "$OUT/$S.log"
+  echo "$S rc=${PIPESTATUS[0]}"; tail -n 15 "$OUT/$S.log"
+  tar czf "$OUT/$S.tgz" "$D" 2>/dev/null
 fi
 tar czf "$OUT/jax_cache_gpu.tgz" .jax_cache_gpu 2>/dev/null; ls -la "$OUT"

@@ -19,6 +19,9 @@ from neuromech.body import Body, DEFAULT, Segments
 
 
 BACKENDS = ("mjx", "planar")  # MJX, or the planar Lagrangian of `neuromech.planar` (same model)
+# CHOICE: 8 muscle substeps bring a 0.5 ms step within 2 % of the finest step on every gait measure
+# for 26 % more time per step (docs/model.md, the dt table; 4 plant substeps cost 5x)
+MUSCLE_SUBSTEPS = 8
 
 
 @struct.dataclass
@@ -35,22 +38,28 @@ class PhysConsts:
     # plant substeps per dt: muscles, skeleton, ground and stops advance `substeps` times by dt/substeps
     # under the same stimulation, the controller and the delays once per dt (docs/model.md, dt table)
     substeps: int = struct.field(pytree_node=False, default=1)
+    # muscle substeps per plant step: the CE and activation ODEs advance this many times by
+    # dt/(substeps * muscle_substeps) along the MTU lengths the step predicts, and the skeleton takes
+    # their mean force (docs/model.md, dt table: the plant step's error is the muscles')
+    muscle_substeps: int = struct.field(pytree_node=False, default=MUSCLE_SUBSTEPS)
 
     @staticmethod
     def build(body: Body = DEFAULT, dt: float = 5e-4, dtype=jnp.float32, backend: str = "mjx",
-              substeps: int = 1) -> "PhysConsts":
+              substeps: int = 1, muscle_substeps: int = MUSCLE_SUBSTEPS) -> "PhysConsts":
         if not 0.0 < dt <= 1e-3:
             raise ValueError(f"dt = {dt} s is outside (0, 1e-3] s: the contact and muscle laws need dt <= 1 ms")
         if backend not in BACKENDS:
             raise ValueError(f"skeleton backend {backend!r} is not one of {BACKENDS}")
         if not (isinstance(substeps, int) and 1 <= substeps <= 16):
             raise ValueError(f"substeps = {substeps!r} must be an int in [1, 16]")
+        if not (isinstance(muscle_substeps, int) and 1 <= muscle_substeps <= 32):
+            raise ValueError(f"muscle_substeps = {muscle_substeps!r} must be an int in [1, 32]")
         m = skeleton.mjx_model(body, dt)
         return PhysConsts(model=m, data0=mjx.make_data(m), mtu=muscles.MtuConsts.from_body(body, dtype),
                           contact=contact.ContactConsts.from_body(body.contact),
                           limits=limits.LimitConsts.from_body(body.limits, dtype),
                           seg=body.seg, dt=float(dt), weight=float(body.seg.weight), backend=backend,
-                          substeps=substeps)
+                          substeps=substeps, muscle_substeps=muscle_substeps)
 
 
 @struct.dataclass
@@ -126,8 +135,8 @@ def actuate(pc: PhysConsts, ps: PhysState, sd: Sensed, pullback: Callable, stim:
             sub, pb = sense(pc, PhysState(qpos=q, qvel=v, mus=mus, con=con, grf=f_last, tau_lim=ps.tau_lim), heights)
             con = sub.con
         with jax.named_scope("muscles"):
-            mus, mo = muscles.advance(pc.mtu, mus, stim, sub.l_mtu, h)
-            tau_q = skeleton.inner_to_qfrc(muscles.joint_torques(pc.mtu, sub.phi, mo.f_mtu) + tau_extra)
+            mus, mo, f_mean = _advance_muscles(pc, mus, stim, sub, h)
+            tau_q = skeleton.inner_to_qfrc(muscles.joint_torques(pc.mtu, sub.phi, f_mean) + tau_extra)
         with jax.named_scope("skeleton"):
             if pc.backend == "mjx":
                 mass, bias = skeleton.mass_and_bias(pc.model, pc.data0, q, v)
@@ -143,6 +152,22 @@ def actuate(pc: PhysConsts, ps: PhysState, sd: Sensed, pullback: Callable, stim:
     n = float(pc.substeps)
     return PhysState(qpos=q, qvel=v, mus=mus, con=con, grf=grf_sum / n if pc.substeps > 1 else grf_sum,
                      tau_lim=lim_sum / n if pc.substeps > 1 else lim_sum), mo
+
+
+def _advance_muscles(pc: PhysConsts, mus: muscles.MuscleState, stim: jnp.ndarray, sd: Sensed, h: float):
+    """The muscles over one plant step h: `pc.muscle_substeps` steps of h/n, each at the MTU length the
+    joint rates predict for its end (l_mtu + tau * dl_mtu/dt). Returns (state, MuscleOut at the end,
+    f_mtu (2, 9) N averaged over the substeps: the force whose impulse the skeleton step applies)."""
+    n = pc.muscle_substeps
+    if n == 1:
+        mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu, h)
+        return mus, mo, mo.f_mtu
+    l_dot = jax.jvp(lambda phi: muscles.mtu_length(pc.mtu, phi), (sd.phi,), (sd.rate,))[1]  # (2, 9) m/s
+    f_sum = jnp.zeros_like(sd.l_mtu)
+    for k in range(n):  # unrolled: n is small and static
+        mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu + ((k + 1) * h / n) * l_dot, h / n)
+        f_sum = f_sum + mo.f_mtu
+    return mus, mo, f_sum / n
 
 
 def _rows(pc: PhysConsts, qpos: jnp.ndarray, sd: Sensed) -> tuple[implicit.Rows, jnp.ndarray]:

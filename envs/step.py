@@ -91,12 +91,13 @@ class EnvConsts:
 
     @staticmethod
     def build(body: Body = DEFAULT, dt: float = 5e-4, energy: str = "umberger2003", add_basal: bool = False,
-              dtype=jnp.float32, backend: str = "mjx", substeps: int = 1) -> "EnvConsts":
+              dtype=jnp.float32, backend: str = "mjx", substeps: int = 1,
+              muscle_substeps: int = physics.MUSCLE_SUBSTEPS) -> "EnvConsts":
         if energy not in ("umberger2003", "wang2012"):
             raise ValueError(f"energy model {energy!r} is not one of 'umberger2003', 'wang2012'")
         aff = sensors.delay_steps(body, dt)
         eff = sensors.efferent_steps(body, dt)
-        return EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype),
+        return EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps, muscle_substeps), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype),
                          aff_steps=jnp.asarray(aff), eff_steps=jnp.asarray(eff), n_aff=delay.length_for(aff),
                          n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body)
 

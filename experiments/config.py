@@ -25,9 +25,11 @@ Strategy = Literal["C1", "C2", "C3", "C4", "C5"]
 
 
 
-# s: the largest plant step (dt / substeps) whose gait measures are within 2 % of dt = 0.125 ms
-# (docs/model.md, the dt table made by benchmarks/dt_convergence.py)
-CONVERGED_PLANT_STEP = 1.25e-4
+# the dt table (docs/model.md, made by benchmarks/dt_convergence.py): a plant step (dt / substeps) of
+# at most CONVERGED_PLANT_STEP s with at least CONVERGED_MUSCLE_SUBSTEPS muscle substeps keeps every gait
+# measure within 2 % of the finest step
+CONVERGED_PLANT_STEP = 5e-4
+CONVERGED_MUSCLE_SUBSTEPS = 8
 
 class ConfigError(ValueError):
     """A config that cannot be used: `source` (file or "command line") and one (key, message) per problem."""
@@ -180,6 +182,10 @@ class Config(_Model):
     # plant substeps per dt (muscles, skeleton, ground, stops at dt/substeps; controller and delays at
     # dt): 4 at dt = 0.5 ms gives the gait measures of dt = 0.125 ms (docs/model.md, the dt table)
     substeps: Annotated[int, Field(ge=1, le=16, strict=True)] = 1
+    # muscle substeps per plant step (the CE and activation ODEs at plant step / muscle_substeps): 8 keep
+    # a 0.5 ms step within 2 % of the finest (docs/model.md, the dt table); 1 is the plant that the
+    # results committed before 2026-12-17 were found on
+    muscle_substeps: Annotated[int, Field(ge=1, le=32, strict=True)] = CONVERGED_MUSCLE_SUBSTEPS
     t_sim: float = Field(10.0, gt=0.0, le=600.0)  # s
     settle: float = Field(4.0, ge=0.0, le=600.0)  # s, v_avg window starts this long after a segment starts
     v_tgt: tuple[Speed, ...] | None = Field(None, min_length=1, max_length=1024)  # w searches
@@ -212,13 +218,15 @@ class Config(_Model):
     limit_weight: float = Field(0.0, ge=0.0, le=10.0)
 
     def plant_step_warning(self) -> str | None:
-        """A warning when the plant step dt / substeps is coarser than the converged one, else None."""
+        """A warning when the plant step dt / substeps or its muscle substeps are coarser than the converged
+        ones, else None."""
         h = self.dt / self.substeps
-        if h <= CONVERGED_PLANT_STEP * (1 + 1e-9):
+        if h <= CONVERGED_PLANT_STEP * (1 + 1e-9) and self.muscle_substeps >= CONVERGED_MUSCLE_SUBSTEPS:
             return None
-        return (f"plant step dt/substeps = {1e3 * h:g} ms is coarser than {1e3 * CONVERGED_PLANT_STEP:g} ms, "
-                f"the largest whose gait measures lie within 2 % of the finest step (docs/model.md, the dt table); "
-                f"set substeps = {int(round(self.dt / CONVERGED_PLANT_STEP))} for converged measures")
+        return (f"plant step dt/substeps = {1e3 * h:g} ms with muscle_substeps = {self.muscle_substeps} is coarser "
+                f"than {1e3 * CONVERGED_PLANT_STEP:g} ms with {CONVERGED_MUSCLE_SUBSTEPS}, the coarsest whose gait "
+                f"measures lie within 2 % of the finest step (docs/model.md, the dt table); set muscle_substeps = "
+                f"{CONVERGED_MUSCLE_SUBSTEPS} for converged measures")
 
     def thresholds(self):
         """The `optim.costs.Thresholds` of this config's branch selection."""

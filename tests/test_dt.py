@@ -1,6 +1,6 @@
-"""Step size: the plant converges at first order in its step, and 4 plant substeps at dt = 0.5 ms give
-the trajectory of dt = 0.125 ms (docs/model.md, the dt table); a config says when its plant step is
-coarser than the converged one."""
+"""Step size: the plant converges at first order in its step, its error at dt = 0.5 ms is the muscles',
+and 8 muscle substeps (the default) give the trajectory of the finest step (docs/model.md, the dt table);
+a config says when its plant step is coarser than the converged one."""
 import pathlib
 
 import jax
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import rollout, scenario, step as st
+from envs import physics, rollout, scenario, step as st
 from experiments import config
 from neuromech import wparams
 
@@ -16,8 +16,8 @@ GAIT = pathlib.Path(__file__).resolve().parent.parent / "results" / "w_3ms_stage
 T = 1.0  # s: three steps of running, short enough that the runs have not parted chaotically
 
 
-def _qpos(dt: float, substeps: int) -> np.ndarray:
-    ec = st.EnvConsts.build(dt=dt, backend="planar", substeps=substeps)
+def _qpos(dt: float, substeps: int, muscle_substeps: int) -> np.ndarray:
+    ec = st.EnvConsts.build(dt=dt, backend="planar", substeps=substeps, muscle_substeps=muscle_substeps)
     sc = scenario.make([3.0], t_end=T, settle=0.5)
     n = int(round(T / dt))
     w = jnp.asarray(wparams.load(GAIT), jnp.float32)
@@ -25,9 +25,13 @@ def _qpos(dt: float, substeps: int) -> np.ndarray:
     return np.asarray(traj.qpos)  # (10, 9) every 0.1 s
 
 
+FINE = (1.25e-4, 1, 8)  # muscles at 16 us
+
+
 @pytest.fixture(scope="module")
 def runs():
-    return {k: _qpos(*k) for k in ((5e-4, 1), (2.5e-4, 1), (5e-4, 4), (1.25e-4, 1))}
+    keys = ((5e-4, 1, 1), (2.5e-4, 1, 1), (1.25e-4, 1, 1), (5e-4, 4, 1), (5e-4, 1, 8), FINE)
+    return {k: _qpos(*k) for k in keys}
 
 
 def _err(a, b):
@@ -36,21 +40,28 @@ def _err(a, b):
 
 
 def test_halving_dt_halves_the_error_first_order(runs):
-    ref = runs[(1.25e-4, 1)]
-    x1, a1 = _err(runs[(5e-4, 1)], ref)
-    x2, a2 = _err(runs[(2.5e-4, 1)], ref)
+    ref = runs[(1.25e-4, 1, 1)]
+    x1, a1 = _err(runs[(5e-4, 1, 1)], ref)
+    x2, a2 = _err(runs[(2.5e-4, 1, 1)], ref)
     # semi-implicit Euler: the distance to the finest run shrinks with dt (3x from 0.5 to 0.25 ms
     # against 0.125 ms for an exact first-order error; allow 1.5x-6x)
     assert 1.5 < a1 / a2 < 6.0 and x2 < x1
     assert a1 < 0.3 and x1 < 0.03  # and it is small: < 0.3 rad, < 3 cm after 1 s
 
 
-def test_four_plant_substeps_at_half_a_millisecond_track_the_fine_step(runs):
-    x, a = _err(runs[(5e-4, 4)], runs[(1.25e-4, 1)])
-    assert x < 0.01 and a < 0.05
+def test_the_error_at_half_a_millisecond_is_mostly_the_muscles_and_muscle_substeps_remove_it(runs):
+    x1, a1 = _err(runs[(5e-4, 1, 1)], runs[FINE])
+    x4, a4 = _err(runs[(5e-4, 4, 1)], runs[FINE])  # the whole plant at 0.125 ms: 5x the cost
+    x8, a8 = _err(runs[(5e-4, 1, 8)], runs[FINE])  # only the muscles at 62.5 us: 1.26x the cost
+    # after 1 s: angles 0.21 -> 0.07 rad (4 plant substeps 0.04), pelvis 1.4 -> 1.0 cm (1.1); what is
+    # left is the skeleton's own first-order error, which the gait measures do not feel (the dt table)
+    assert a8 < a1 / 2.5 and x8 < 1.1 * x4
+    assert x8 < 0.015 and a8 < 0.1
 
 
-def test_a_config_warns_when_its_plant_step_is_coarser_than_the_converged_one():
+def test_the_default_plant_is_the_converged_one_and_a_coarser_config_is_warned_about():
+    assert physics.PhysConsts.build().muscle_substeps == physics.MUSCLE_SUBSTEPS == config.CONVERGED_MUSCLE_SUBSTEPS
     cfg = config.load("smoke")
-    assert "docs/model.md" in cfg.plant_step_warning() and "substeps = 4" in cfg.plant_step_warning()
-    assert config.override(cfg).model_copy(update={"substeps": 4}).plant_step_warning() is None
+    assert cfg.plant_step_warning() is None
+    coarse = config.override(cfg).model_copy(update={"muscle_substeps": 1})
+    assert "docs/model.md" in coarse.plant_step_warning() and "muscle_substeps = 8" in coarse.plant_step_warning()
