@@ -18,7 +18,7 @@ import os
 import sys
 
 from experiments import config as config_mod
-from experiments import plots, replay, results, robustness, run, video
+from experiments import plots, replay, results, robustness_cli, run, video
 from experiments.config import ConfigError
 from experiments.run import UsageError
 
@@ -96,7 +96,7 @@ def parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=cmd_plot)
     ls = sub.add_parser("list", help="the packaged configs with a one-line description")
     ls.set_defaults(func=cmd_list)
-    robustness.add_commands(sub)  # beyond the paper: robustness, speedmap, accel (docs/beyond.md)
+    robustness_cli.add_commands(sub)  # beyond the paper: robustness, speedmap, accel (docs/beyond.md)
     return p
 
 

@@ -2,9 +2,9 @@
 
 `make test` runs this file once more under each XLA:CPU vector ISA (SSE4_2, AVX, AVX2): float32 bits
 differ between them, and a committed gait has to run on every host, not on the bits of one. The
-perturbations are new terrain seeds (the search used 0-2), start speeds 3 % off, and flat ground; if
-a change to the model (muscles, contact, controller, delays, measures) breaks the gait of
-`results/w_3ms_rough`, this fails.
+perturbations are new terrain seeds (the search used 0-2), start speeds 3 % off, start joint angles
+1 degree off, and flat ground; if a change to the model (muscles, contact, controller, delays,
+measures) breaks the gait of `results/w_3ms_rough`, this fails.
 """
 import pathlib
 
@@ -32,7 +32,9 @@ def _specs():
             scenario.ScenarioSpec(**{**base, "label": "seed 102, start 3 % slow", "rough_seed": 102,
                                      "v_start": 0.97 * V_TGT}),
             scenario.ScenarioSpec(**{**base, "label": "seed 103, start 3 % fast", "rough_seed": 103,
-                                     "v_start": 1.03 * V_TGT})]
+                                     "v_start": 1.03 * V_TGT}),
+            scenario.ScenarioSpec(**{**base, "label": "seed 104, start angles 1 deg off", "rough_seed": 104,
+                                     "v_start": V_TGT, "pose_jitter_deg": (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)})]
 
 
 def test_committed_3ms_runner_runs_steadily_at_its_speed_on_new_courses_and_starts():
