@@ -39,8 +39,11 @@ KEYS = ("v_avg", "step_len", "step_freq", "contact_ms", "vgrf_peak_bw", "vgrf_pe
         "c_e", "J")
 
 
+MIN_STANCE = 0.02  # s: a swing foot that grazes the ground for a sample or two (~0 BW) is not a stance
+
+
 def _stances(fz_leg: np.ndarray, dt: float, t0: float):
-    """(start, end) sample indices of the complete stances of one leg after t0."""
+    """(start, end) sample indices of the complete stances (>= MIN_STANCE) of one leg after t0."""
     on = fz_leg > 0.0
     d = np.diff(on.astype(int))
     a = np.flatnonzero(d == 1) + 1
@@ -48,7 +51,7 @@ def _stances(fz_leg: np.ndarray, dt: float, t0: float):
     out = []
     for s in a[a * dt >= t0]:
         e = b[b > s]
-        if len(e):
+        if len(e) and (e[0] - s) * dt >= MIN_STANCE:
             out.append((int(s), int(e[0])))
     return out
 
