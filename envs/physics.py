@@ -159,7 +159,7 @@ def _advance_muscles(pc: PhysConsts, mus: muscles.MuscleState, stim: jnp.ndarray
     joint rates predict for its end (l_mtu + tau * dl_mtu/dt). Returns (state, MuscleOut at the end,
     f_mtu (2, 9) N averaged over the substeps: the force whose impulse the skeleton step applies)."""
     n = pc.muscle_substeps
-    if n == 1:
+    if n == 1:  # the plant of the results found before 2026-12-17: the start-of-step length, kept so they replay
         mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu, h)
         return mus, mo, mo.f_mtu
     l_dot = jax.jvp(lambda phi: muscles.mtu_length(pc.mtu, phi), (sd.phi,), (sd.rate,))[1]  # (2, 9) m/s

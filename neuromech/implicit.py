@@ -96,9 +96,9 @@ def _solve_modes(rows: Rows, jac, mass, p_free, dt, on, cap):
     n_u = rows.a_n.shape[0]
     c, g, couple = _mode_law(rows, on, cap)
     gj = _couple(n_u, g[:, None] * jac, couple)  # (m, NQ) = (I + h) diag(g) J
-    lhs = mass - dt * (jac.T @ gj)
-    v = dense.solve(lhs, p_free + dt * (jac.T @ _couple(n_u, c, couple)))
-    return v, _couple(n_u, c, couple) + gj @ v
+    hc = _couple(n_u, c, couple)  # (m,) = (I + h) c
+    v = dense.solve(mass - dt * (jac.T @ gj), p_free + dt * (jac.T @ hc))
+    return v, hc + gj @ v
 
 
 def step(mass: jnp.ndarray, r: jnp.ndarray, qvel: jnp.ndarray, rows: Rows, dt: float,
