@@ -40,6 +40,9 @@ class Scenario:
       push_end:  (n_seg,) s, push window end per segment
       v_start:   () m/s, forward speed of the running start (`envs.rollout.reset`)
       pose_jitter: (2, 3) rad, added to the start pose's inner angles [hip, knee, ankle] per leg
+      sensor_noise: () 1, std of the white noise on each sensor sample in units of
+                 `neuromech.sensors.noise_scale` (drawn only where `EnvConsts.sensor_noise` is on)
+      noise_key: (2,) uint32, the PRNG key of this column's noise (folded with the step index)
     """
 
     v_tgt: jnp.ndarray
@@ -52,6 +55,8 @@ class Scenario:
     push_end: jnp.ndarray
     v_start: jnp.ndarray
     pose_jitter: jnp.ndarray
+    sensor_noise: jnp.ndarray
+    noise_key: jnp.ndarray
 
     @property
     def n_seg(self) -> int:
@@ -78,7 +83,8 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
          settle: float = 4.0, rough_seed: int | None = None, rough_start: float = 10.0,
          push_f: Sequence[float] | None = None, push_start: Sequence[float] | None = None,
          push_end: Sequence[float] | None = None, v_start: float = V_START,
-         rough_amp: float = terrain_mod.ROUGH_AMP, pose_jitter_deg: Sequence[float] | None = None) -> Scenario:
+         rough_amp: float = terrain_mod.ROUGH_AMP, pose_jitter_deg: Sequence[float] | None = None,
+         sensor_noise: float = 0.0, noise_seed: int = 0) -> Scenario:
     """Build a scenario on the host.
 
     v_avg windows: each segment is averaged from `settle` s after its start to its end (t_end for
@@ -87,6 +93,7 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
     starting at `rough_start` m (paper §II-C); `rough_amp` m is its height bound.
     v_start (m/s): forward speed of the running start.
     pose_jitter_deg (6,) degrees: added to the start pose's inner angles (right hip, knee, ankle, left ...).
+    sensor_noise, noise_seed: std (units of `neuromech.sensors.noise_scale`) and seed of the sensor noise.
     """
     v = np.asarray(v_tgt, dtype=np.float32).reshape(-1)
     n = v.size
@@ -110,7 +117,15 @@ def make(v_tgt: Sequence[float], seg_start: Sequence[float] | None = None, *, t_
                     win_end=jnp.asarray(ends), terrain=jnp.asarray(h, jnp.float32),
                     push_f=jnp.asarray(seg(push_f, 0.0)), push_start=jnp.asarray(seg(push_start, 0.0)),
                     push_end=jnp.asarray(seg(push_end, 0.0)), v_start=jnp.asarray(v_start, jnp.float32),
-                    pose_jitter=jnp.asarray(_pose_jitter(pose_jitter_deg), jnp.float32))
+                    pose_jitter=jnp.asarray(_pose_jitter(pose_jitter_deg), jnp.float32),
+                    sensor_noise=jnp.asarray(_noise(sensor_noise), jnp.float32),
+                    noise_key=jnp.asarray(np.array([0, noise_seed], np.uint32)))
+
+
+def _noise(sigma: float) -> float:
+    if not (np.isfinite(sigma) and 0.0 <= sigma <= 1.0):
+        raise ValueError(f"sensor_noise = {sigma!r} must lie in [0, 1] (units of sensors.noise_scale)")
+    return float(sigma)
 
 
 def _pose_jitter(deg: Sequence[float] | None) -> np.ndarray:
@@ -132,7 +147,8 @@ class ScenarioSpec:
     rough_seed: None for flat ground, else the seed of the rough section starting at rough_start m,
     rough_amp m its height bound; push_f/push_start/push_end (n_seg,) N, s, s (zero-padded; () = no
     push); v_start m/s, forward speed of the running start; pose_jitter_deg (6,) degrees added to
-    the start pose's inner angles (() = none).
+    the start pose's inner angles (() = none); sensor_noise (units of `sensors.noise_scale`) and
+    noise_seed, the white sensor noise of this column.
     """
 
     label: str
@@ -148,13 +164,16 @@ class ScenarioSpec:
     v_start: float = V_START
     rough_amp: float = terrain_mod.ROUGH_AMP
     pose_jitter_deg: tuple[float, ...] = ()
+    sensor_noise: float = 0.0
+    noise_seed: int = 0
 
     def make(self) -> Scenario:
         """This spec as a `Scenario` (no leading axis)."""
         return make(self.v_tgt, self.seg_start, t_end=self.t_end, settle=self.settle,
                     rough_seed=self.rough_seed, rough_start=self.rough_start, push_f=self.push_f or None,
                     push_start=self.push_start or None, push_end=self.push_end or None,
-                    v_start=self.v_start, rough_amp=self.rough_amp, pose_jitter_deg=self.pose_jitter_deg or None)
+                    v_start=self.v_start, rough_amp=self.rough_amp, pose_jitter_deg=self.pose_jitter_deg or None,
+                    sensor_noise=self.sensor_noise, noise_seed=self.noise_seed)
 
 
 def stack(specs: Sequence[ScenarioSpec]) -> Scenario:

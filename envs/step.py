@@ -71,6 +71,9 @@ class EnvConsts:
     energy: str = struct.field(pytree_node=False, default="umberger2003")
     add_basal: bool = struct.field(pytree_node=False, default=False)
     body: Body = struct.field(pytree_node=False, default=DEFAULT)
+    # static: the noise is drawn only where it is on, so a noiseless run pays nothing and replays bit for
+    # bit; its size and seed are per column (`Scenario.sensor_noise`, `Scenario.noise_key`)
+    sensor_noise: bool = struct.field(pytree_node=False, default=False)
 
     @property
     def dt(self) -> float:
@@ -92,14 +95,15 @@ class EnvConsts:
     @staticmethod
     def build(body: Body = DEFAULT, dt: float = 5e-4, energy: str = "umberger2003", add_basal: bool = False,
               dtype=jnp.float32, backend: str = "mjx", substeps: int = 1,
-              muscle_substeps: int = physics.MUSCLE_SUBSTEPS) -> "EnvConsts":
+              muscle_substeps: int = physics.MUSCLE_SUBSTEPS, sensor_noise: bool = False) -> "EnvConsts":
         if energy not in ("umberger2003", "wang2012"):
             raise ValueError(f"energy model {energy!r} is not one of 'umberger2003', 'wang2012'")
         aff = sensors.delay_steps(body, dt)
         eff = sensors.efferent_steps(body, dt)
         return EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps, muscle_substeps), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype),
                          aff_steps=jnp.asarray(aff), eff_steps=jnp.asarray(eff), n_aff=delay.length_for(aff),
-                         n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body)
+                         n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body,
+                         sensor_noise=bool(sensor_noise))
 
 
 @struct.dataclass
@@ -173,6 +177,14 @@ def _jittered(ec: EnvConsts, q: jnp.ndarray, jitter: jnp.ndarray) -> jnp.ndarray
     return q1.at[0].add(jnp.min(p0[:, 0]) - jnp.min(p1[:, 0])).at[1].add(jnp.min(p0[:, 1]) - jnp.min(p1[:, 1]))
 
 
+def _noise(ec: EnvConsts, sc: Scenario, t: jnp.ndarray, dtype) -> jnp.ndarray:
+    """(N_SIG,) white sensor noise of step t: std sc.sensor_noise in units of `sensors.noise_scale`, one
+    independent draw per column and step (the column's key folded with the step index), then delayed
+    like the signal it perturbs."""
+    xi = jax.random.normal(jax.random.fold_in(sc.noise_key, t), (sensors.N_SIG,), dtype)
+    return sc.sensor_noise.astype(dtype) * jnp.asarray(sensors.noise_scale(ec.body), dtype) * xi
+
+
 def step(ec: EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario, s: EnvState) -> EnvState:
     """One closed-loop step of dt. dc (5,) Δc_1..5 (see CONTRACTS.md); w (64,) control parameters,
     or (n_seg, 64) one row per target-speed segment (the K policy of Eq. (1) evaluated at each
@@ -185,7 +197,10 @@ def step(ec: EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario, s: EnvSta
     sd, pullback = physics.sense(ec.phys, ps, sc.terrain)
 
     with jax.named_scope("delays"):
-        ring_aff = delay.write(s.ring_aff, s.t, sensors.pack(_sensor_sample(ec, ps, sd)))
+        sample = sensors.pack(_sensor_sample(ec, ps, sd))
+        if ec.sensor_noise:
+            sample = sample + _noise(ec, sc, s.t, sample.dtype)
+        ring_aff = delay.write(s.ring_aff, s.t, sample)
         sens = sensors.unpack(delay.read(ring_aff, s.t, ec.aff_steps))
 
     dv = target_speed(sc, t_now) - s.meas.v_step  # paper §II-B.3: Δv = v_tgt − v_step

@@ -68,8 +68,7 @@ class Result:
         if n_steps <= 0:
             raise ValueError(f"t_end = {spec.t_end} s is shorter than one stride ({stride} steps of {self.cfg.dt} s)")
         w, dc = self.params(spec, search)
-        ec = step.EnvConsts.build(dt=self.cfg.dt, backend=self.cfg.backend, substeps=self.cfg.substeps,
-                                    muscle_substeps=self.cfg.muscle_substeps)
+        ec = step.EnvConsts.build(**self.cfg.env_kwargs())
         traj, _ = rollout.record_columns(ec, jnp.asarray(w)[None], jnp.asarray(dc)[None], stack([spec]), n_steps,
                                          stride)
         return jax.tree.map(lambda x: np.asarray(x)[0], traj)

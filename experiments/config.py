@@ -221,6 +221,12 @@ class Config(_Model):
         return {"push_f": pad([p.force for p in self.push]), "push_start": pad([p.start for p in self.push]),
                 "push_end": pad([p.end for p in self.push])}
 
+    def env_kwargs(self) -> dict:
+        """The keywords of `envs.step.EnvConsts.build` this config sets (every run, replay and recording
+        builds its environment from them)."""
+        return dict(dt=self.dt, backend=self.backend, substeps=self.substeps, muscle_substeps=self.muscle_substeps,
+                    sensor_noise=self.robust is not None and self.robust.sensor_noise > 0)
+
     @property
     def n_members(self) -> int:
         """Ensemble members per scenario (`[robust]`; 1 without it)."""

@@ -3,7 +3,9 @@
 Every scenario of a search becomes E member scenarios, one per course: its own rough terrain (a seed
 from `seeds`, or `members` seeds drawn from `seed`) of height bound `roughness`, a start speed
 jittered by up to `start_speed_jitter_pct` percent and start inner angles (hip, knee, ankle of each
-leg) jittered by up to `joint_angle_jitter_deg` degrees each. The same E courses serve every scenario of a run
+leg) jittered by up to `joint_angle_jitter_deg` degrees each, and white noise of std `sensor_noise` on every
+sensor sample (units of `neuromech.sensors.noise_scale`: 1 % of F_max, 0.01 rad, 1 cm ... per 0.01), its own
+stream per member. The same E courses serve every scenario of a run
 (common random numbers), and they follow from the config alone, so a resumed run scores on the very
 same ensemble. The members are scenario columns of the one batched rollout (`envs.rollout.evaluate`);
 `optim.search` aggregates a candidate's E members per scenario: the worst Eq. (2)/(3) branch decides,
@@ -25,7 +27,8 @@ class Robust(BaseModel):
     """`[robust]`: members (count) or seeds (explicit terrain seeds), roughness m (0: flat courses; None:
     the config's terrain.amp),
     start_speed_jitter_pct % (uniform in +-pct of each scenario's start speed), joint_angle_jitter_deg
-    degrees (uniform in +-deg on each of the 6 start inner angles), seed (of the draws)."""
+    degrees (uniform in +-deg on each of the 6 start inner angles), sensor_noise (std of the white
+    noise on each sensor sample, units of `neuromech.sensors.noise_scale`), seed (of the draws)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
@@ -34,6 +37,7 @@ class Robust(BaseModel):
     roughness: float | None = Field(None, ge=0.0, le=0.1)  # m; None: the config's terrain.amp
     start_speed_jitter_pct: float = Field(0.0, ge=0.0, le=50.0)  # %
     joint_angle_jitter_deg: float = Field(0.0, ge=0.0, le=10.0)  # degrees
+    sensor_noise: float = Field(0.0, ge=0.0, le=0.1)  # units of neuromech.sensors.noise_scale
     seed: int = Field(0, ge=0, lt=2**31)
 
     @pydantic.model_validator(mode="after")
@@ -46,16 +50,18 @@ class Robust(BaseModel):
     def n_members(self) -> int:
         return self.members if self.seeds is None else len(self.seeds)
 
-    def courses(self) -> list[tuple[int | None, float, tuple[float, ...]]]:
-        """(terrain seed or None for flat, start-speed factor, 6 start-angle offsets in degrees or ())
-        of each member. The angle draws come after the others, so adding them leaves those unchanged."""
+    def courses(self) -> list[tuple[int | None, float, tuple[float, ...], int]]:
+        """(terrain seed or None for flat, start-speed factor, 6 start-angle offsets in degrees or (),
+        sensor-noise seed) of each member. Each kind of draw comes after the kinds older than it, so
+        adding one leaves the others unchanged."""
         rng = np.random.default_rng(self.seed)
         seeds = (rng.integers(0, 2**31, self.n_members).tolist() if self.seeds is None else list(self.seeds))
         jitter = rng.uniform(-1.0, 1.0, self.n_members) * self.start_speed_jitter_pct / 100.0
         angles = rng.uniform(-1.0, 1.0, (self.n_members, 6)) * self.joint_angle_jitter_deg
         pose = [tuple(round(float(x), 9) for x in a) if self.joint_angle_jitter_deg > 0 else () for a in angles]
-        return [(None if self.roughness == 0.0 else int(s), float(1.0 + j), p)
-                for s, j, p in zip(seeds, jitter, pose)]
+        noise = rng.integers(0, 2**31, self.n_members).tolist()
+        return [(None if self.roughness == 0.0 else int(s), float(1.0 + j), p, int(k))
+                for s, j, p, k in zip(seeds, jitter, pose, noise)]
 
 
 def _amp(spec: ScenarioSpec, robust: Robust) -> float:
@@ -66,5 +72,6 @@ def expand(spec: ScenarioSpec, robust: Robust) -> tuple[ScenarioSpec, ...]:
     """The E member scenarios of `spec` (labels `<label>_m<e>`)."""
     return tuple(dataclasses.replace(spec, label=f"{spec.label}_m{e}", rough_seed=s,
                                      rough_amp=_amp(spec, robust),
-                                     v_start=round(spec.v_start * f, 9), pose_jitter_deg=p)
-                 for e, (s, f, p) in enumerate(robust.courses()))
+                                     v_start=round(spec.v_start * f, 9), pose_jitter_deg=p,
+                                     sensor_noise=robust.sensor_noise, noise_seed=k if robust.sensor_noise > 0 else 0)
+                 for e, (s, f, p, k) in enumerate(robust.courses()))

@@ -103,20 +103,26 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
 def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim: float = 10.0,
                             settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
                             rough_start: float = 10.0, name: str = "speeds", backend: str | None = None,
-                            start_speed: float | str | None = None, rough_amp: float = 0.02):
+                            start_speed: float | str | None = None, rough_amp: float = 0.02,
+                            sensor_noise: float = 0.0):
     """(run, cfg): run(w (S, 64), dc (S, 5)) -> Measures (S, n_seeds), jitted, compiled once.
 
     One constant-target rollout per target speed and terrain seed (`experiments.runner.build_columns`
     of a one-segment config with these targets); scenario S has v_tgt = targets[S] (what Δc and the
     measures compare with); the w rows are the caller's (e.g. the K policy at f(v)). backend: the
     config's physics backend (None: the config default; pass the result's own); start_speed: the
-    config key of that name (None: 3.0 m/s; "v_tgt": each rollout starts at its target; pass the result's own).
+    config key of that name (None: 3.0 m/s; "v_tgt": each rollout starts at its target; pass the result's own);
+    sensor_noise > 0: each seed's run is an ensemble member (`[robust]`) with its own sensor noise stream.
     """
 
     data = {"name": name, "search": "w", "generations": 0, "v_tgt": [float(v) for v in targets], "dt": dt,
             "t_sim": t_sim, "settle": settle,
             "terrain": {"kind": terrain, "seeds": [int(s) for s in seeds], "rough_start": rough_start,
                         "amp": float(rough_amp)}}
+    if sensor_noise > 0:  # the seeds become members: one noise stream each, the same courses
+        data["terrain"]["seeds"] = [int(seeds[0])]
+        data["robust"] = {"seeds": [int(s) for s in seeds], "sensor_noise": float(sensor_noise),
+                          **({"roughness": 0.0} if terrain == "flat" else {})}
     if backend is not None:
         data["backend"] = backend
     if start_speed is not None:

@@ -141,8 +141,7 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
         ws.append(w)
         dcs.append(dc)
     w, dc = jnp.stack(ws), jnp.stack(dcs)
-    ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend, substeps=cfg.substeps,
-                                muscle_substeps=cfg.muscle_substeps)
+    ec = step.EnvConsts.build(**cfg.env_kwargs())
     t0 = time.perf_counter()
     with _Heartbeat("compiling and simulating", progress):
         traj, meas = jax.block_until_ready(rollout.record_columns(ec, w, dc, sc, n_steps, stride))

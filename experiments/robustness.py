@@ -9,6 +9,8 @@ commanded speed under each condition:
   flat          flat ground
   half_dt       flat ground with the step size halved (dt / 2, n_steps doubled)
   half_dt_rough the unseen +-2 cm courses at dt / 2
+  noisy_rough   the unseen +-2 cm courses with white sensor noise (NOISE: std in units of
+                `neuromech.sensors.noise_scale`, 1 % of F_max, 0.57 deg, 1 cm ...), one stream per course
 With --isas SSE4_2,AVX,AVX2 every condition runs again in a child process per XLA:CPU vector ISA
 (XLA_FLAGS=--xla_cpu_max_isa=...), reported per ISA (robustness_isa.json / .md).
 For each speed and condition: the fraction of runs that keep running (Eq. (2) branch success or
@@ -36,7 +38,8 @@ DEFAULT_SEEDS = tuple(range(1000, 1010))  # terrain seeds no packaged search use
 K_SPEEDS = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)  # m/s, default commanded speeds of a K or dc result
 T_SIM = 10.0  # s, each robustness rollout (the w searches' length)
 SETTLE = 4.0  # s, v_avg over [4, 10] s
-CONDITIONS = ("unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough")
+CONDITIONS = ("unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough", "noisy_rough")
+NOISE = 0.01  # the noisy_rough condition's sensor noise (units of neuromech.sensors.noise_scale)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +57,7 @@ class Condition:
     backend: str | None = None  # physics backend of the config (None: its default); run_result: the result's
     start_speed: float | str | None = None  # Config.start_speed (None: 3.0 m/s); run_result: the result's
     rough_amp: float = 0.02  # m, height bound of the rough courses
+    sensor_noise: float = 0.0  # std of the white sensor noise (units of neuromech.sensors.noise_scale)
 
     @property
     def n_steps(self) -> int:
@@ -84,7 +88,9 @@ def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = S
     allc = {"unseen_rough": rough,
             "unseen_rough_3cm": dataclasses.replace(rough, name="unseen_rough_3cm", rough_amp=0.03,
                                                     label=f"rough +-3 cm, unseen seeds {lo}..{hi}"),
-            "flat": flat, "half_dt": flat.halved(), "half_dt_rough": rough.halved("half_dt_rough")}
+            "flat": flat, "half_dt": flat.halved(), "half_dt_rough": rough.halved("half_dt_rough"),
+            "noisy_rough": dataclasses.replace(rough, name="noisy_rough", sensor_noise=NOISE,
+                                               label=f"rough +-2 cm, unseen seeds {lo}..{hi}, sensor noise {NOISE:g}")}
     bad = [n for n in names if n not in allc]
     if bad:
         raise ValueError(f"unknown conditions {bad}; allowed: {', '.join(CONDITIONS)}")
@@ -152,7 +158,8 @@ def env_rollouts(cond: Condition, speeds: Sequence[float]):
     run, _ = policies.constant_speed_rollouts(speeds, dt=cond.dt, t_sim=cond.t_sim, settle=cond.settle,
                                               terrain=cond.terrain, seeds=cond.seeds, rough_start=cond.rough_start,
                                               name=f"robust_{cond.name}", backend=cond.backend,
-                                              start_speed=cond.start_speed, rough_amp=cond.rough_amp)
+                                              start_speed=cond.start_speed, rough_amp=cond.rough_amp,
+                                              sensor_noise=cond.sensor_noise)
     return run
 
 

@@ -30,8 +30,7 @@ def build_columns(cfg: Config, specs: Sequence[ScenarioSpec] | None = None) -> r
     the active segment (`envs.step.SEGMENT_W`).
     """
     specs = [s for per in cfg.scenario_specs() for s in per] if specs is None else list(specs)
-    ec = step.EnvConsts.build(dt=cfg.dt, backend=cfg.backend, substeps=cfg.substeps,
-                                muscle_substeps=cfg.muscle_substeps)
+    ec = step.EnvConsts.build(**cfg.env_kwargs())
     return rollout.Columns.build(ec, specs, cfg.n_steps)
 
 

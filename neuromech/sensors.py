@@ -77,6 +77,16 @@ def unpack(v: jnp.ndarray) -> Sensors:
     return Sensors(**out)
 
 
+# CHOICE (facts sheet: no sensor noise model): the scale of each signal in which `[robust]
+# sensor_noise` is given, so sigma = 0.01 is 1 % of F_max, 0.01 l_opt, 0.01 l_opt/s, 0.01 BW,
+# 0.01 rad (0.57 deg), 0.01 rad/s, 1 cm and 1 cm/s; the contact switch is not perturbed (its load is)
+def noise_scale(body: Body) -> np.ndarray:
+    """(N_SIG,) the unit of each packed signal's noise: F_max for forces, 1 in SI (or normalised) units
+    for the rest, 0 for the contact flags."""
+    per = {"f": np.broadcast_to(body.mtu.f_max, (2, N_MUS)), "contact": np.zeros((2,))}
+    return np.concatenate([np.reshape(np.broadcast_to(per.get(n, 1.0), s), (-1,)) for n, s in LAYOUT]).astype(np.float32)
+
+
 def delays_seconds(body: Body) -> dict[str, np.ndarray]:
     """Afferent delay of every field in seconds, broadcast to the field's shape (facts §4)."""
     d = body.delays

@@ -70,11 +70,12 @@ def test_halving_dt_doubles_n_steps():
     flat, = robustness.default_conditions(dt=5e-4, t_sim=10.0, names=["flat"])
     half = flat.halved()
     assert (flat.n_steps, half.n_steps, half.dt) == (20000, 40000, 2.5e-4)
-    un, un3, fl, hd, hdr = robustness.default_conditions()
+    un, un3, fl, hd, hdr, nz = robustness.default_conditions()
     assert (un.terrain, un.seeds, un.n_runs, un.rough_amp) == ("rough", tuple(range(1000, 1010)), 10, 0.02)
     assert (un3.seeds, un3.rough_amp) == (un.seeds, 0.03)  # the same courses, 1.5 x higher
     assert (hd.name, hd.terrain, hd.n_steps) == ("half_dt", "flat", 2 * fl.n_steps)
     assert (hdr.terrain, hdr.seeds, hdr.n_steps) == ("rough", un.seeds, 2 * un.n_steps)
+    assert (nz.seeds, nz.dt, nz.sensor_noise, un.sensor_noise) == (un.seeds, un.dt, robustness.NOISE, 0.0)
     with pytest.raises(ValueError, match="unknown conditions"):
         robustness.default_conditions(names=["icy"])
 
@@ -131,10 +132,11 @@ def test_robustness_of_a_stand_in_gives_fractions_and_errors_and_writes_json_and
     seen = []
     report, files = robustness.run_result(res, speeds=[3.0, 3.9], seeds=[1000, 1001, 1002],
                                           rollouts=stand_in_rollouts(seen))
-    assert [c.name for c in seen] == ["unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough"]
+    assert [c.name for c in seen] == ["unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough",
+                                      "noisy_rough"]
     assert seen[3].dt == seen[4].dt == 2.5e-4
     assert all(c.backend == "mjx" for c in seen)  # the result's own physics backend
-    rough, _, flat, half, _ = report["conditions"]
+    rough, _, flat, half, _, _ = report["conditions"]
     r30, r39 = rough["per_speed"]
     assert (r30["n_running"], r39["n_running"], r39["n_runs"]) == (3, 2, 3)  # run 0 falls at 3.9
     assert r30["err_mean"] == pytest.approx((0.01 + 0.03 + 0.03) / 3, abs=1e-6)
