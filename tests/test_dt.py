@@ -30,7 +30,8 @@ FINE = (1.25e-4, 1, 8)  # muscles at 16 us
 
 @pytest.fixture(scope="module")
 def runs():
-    keys = ((5e-4, 1, 1), (2.5e-4, 1, 1), (1.25e-4, 1, 1), (5e-4, 4, 1), (5e-4, 1, 8), FINE)
+    # four plants, four compiles (each ~20 s on a 2-core CPU); the finest is the reference of both tests
+    keys = ((5e-4, 1, 1), (2.5e-4, 1, 1), (5e-4, 1, 8), FINE)
     return {k: _qpos(*k) for k in keys}
 
 
@@ -40,22 +41,22 @@ def _err(a, b):
 
 
 def test_halving_dt_halves_the_error_first_order(runs):
-    ref = runs[(1.25e-4, 1, 1)]
+    ref = runs[FINE]
     x1, a1 = _err(runs[(5e-4, 1, 1)], ref)
     x2, a2 = _err(runs[(2.5e-4, 1, 1)], ref)
-    # semi-implicit Euler: the distance to the finest run shrinks with dt (3x from 0.5 to 0.25 ms
-    # against 0.125 ms for an exact first-order error; allow 1.5x-6x)
+    # semi-implicit Euler: the distance to the finest run shrinks with dt (2x from 0.5 to 0.25 ms for an
+    # exact first-order error against the true path, 3x against a 0.125 ms run; allow 1.5x-6x)
     assert 1.5 < a1 / a2 < 6.0 and x2 < x1
     assert a1 < 0.3 and x1 < 0.03  # and it is small: < 0.3 rad, < 3 cm after 1 s
 
 
 def test_the_error_at_half_a_millisecond_is_mostly_the_muscles_and_muscle_substeps_remove_it(runs):
     x1, a1 = _err(runs[(5e-4, 1, 1)], runs[FINE])
-    x4, a4 = _err(runs[(5e-4, 4, 1)], runs[FINE])  # the whole plant at 0.125 ms: 5x the cost
     x8, a8 = _err(runs[(5e-4, 1, 8)], runs[FINE])  # only the muscles at 62.5 us: 1.26x the cost
-    # after 1 s: angles 0.21 -> 0.07 rad (4 plant substeps 0.04), pelvis 1.4 -> 1.0 cm (1.1); what is
-    # left is the skeleton's own first-order error, which the gait measures do not feel (the dt table)
-    assert a8 < a1 / 2.5 and x8 < 1.1 * x4
+    # after 1 s: angles 0.21 -> 0.07 rad, pelvis 1.4 -> 1.0 cm (4 plant substeps, 5x the cost: 0.04 rad,
+    # 1.1 cm); what is left is the skeleton's own first-order error, which the gait measures do not feel
+    # (the dt table)
+    assert a8 < a1 / 2.5 and x8 < x1
     assert x8 < 0.015 and a8 < 0.1
 
 

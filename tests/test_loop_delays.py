@@ -58,7 +58,7 @@ def test_force_step_reaches_each_muscle_after_exactly_afferent_plus_efferent_del
 
 
 def test_closed_loop_rollout_of_8_w_in_one_vmapped_call_is_finite_and_default_w_steps():
-    ec = st.EnvConsts.build()
+    ec = st.EnvConsts.build(backend="planar")
     sc = scenario.make([3.0], t_end=1.0)
     w0 = jnp.asarray(wparams.defaults(), jnp.float32)
     ws = jnp.concatenate([w0[None], w0 * (1 + 0.03 * jax.random.normal(jax.random.key(3), (7, 64)))])

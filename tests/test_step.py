@@ -24,7 +24,9 @@ def _leaves_close(a, b, rtol, atol, label):
 
 @pytest.fixture(scope="module")
 def env():
-    ec = st.EnvConsts.build()
+    # the planar skeleton, the one the searches run (= MJX to 1e-13, tests/test_planar.py): it traces and
+    # compiles in two thirds of MJX's time
+    ec = st.EnvConsts.build(backend="planar")
     sc = scenario.make([3.0], t_end=2.0)
     return ec, sc
 
@@ -72,7 +74,7 @@ def test_jit_vmap_step_equals_unbatched_step_for_each_member_in_float64():
 def _x64_equivalence():
     assert jax.config.jax_enable_x64
     if True:
-        ec = st.EnvConsts.build(dtype=jnp.float64)
+        ec = st.EnvConsts.build(dtype=jnp.float64, backend="planar")
         sc = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), scenario.make([3.0], t_end=2.0))
         w0 = jnp.asarray(wparams.defaults())
         ws = w0 * (1 + 0.05 * jax.random.normal(jax.random.key(1), (2, 64), jnp.float64))
