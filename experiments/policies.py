@@ -23,7 +23,7 @@ from experiments import config as config_mod
 from experiments import pinning, results, runner
 from optim import checkpoint, costs, maps
 from optim.search import Search
-from optim.speedmap import ACCEPT, DEFAULT_TARGETS, ConstantW, MappedPolicy, SpeedMap, load, refine_problem, save, steady_speed
+from optim.speedmap import ACCEPT, DEFAULT_TARGETS, ConstantW, MappedPolicy, PerSpeedW, SpeedMap, load, refine_problem, save, steady_speed
 
 
 # ---------------------------------------------------------------- a stored result as a policy
@@ -31,7 +31,7 @@ from optim.speedmap import ACCEPT, DEFAULT_TARGETS, ConstantW, MappedPolicy, Spe
 class FinalPolicy:
     """What a result folder holds as the final controller (host side).
 
-    kind: "w" (one speed, ConstantW), "K" or "dc" (K policy; dc: with the stored Δc);
+    kind: "w" (ConstantW; several speeds: PerSpeedW, each speed its own w), "K" or "dc" (K policy; dc: with the stored Δc);
     base: an object with `.w(v)`; dc_si (5,) SI; smap: a speed map or None; v_speeds: the speeds the
     result was made for (w: its v_tgt; K, dc: its schedules' targets); cfg: the result's Config.
     """
@@ -58,10 +58,10 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
                 use_dc: bool = True) -> FinalPolicy:
     """The final policy of a result folder of `neuromech run`.
 
-    w result (one speed): best_w.json; K result: best_K.json; dc result: the K of its init.K with
+    w result: best_w.json (several speeds: each speed's own w at its target, `PerSpeedW`); K result: best_K.json; dc result: the K of its init.K with
     best_dc.json. speedmap: a path, None (RESULT/speedmap.json if present) or False (none);
     dc: a best_dc.json to use instead (K results); use_dc=False drops Δc. ValueError for what
-    cannot be a final policy (a sweep of several speeds, a missing file).
+    cannot be a final policy (a missing file, a speed map on a w result).
     """
 
     res = Path(result)
@@ -70,12 +70,12 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
     space, names = runner.w_table()
     dc_si = np.zeros(5, np.float32)
     if cfg.search == "w":
-        if cfg.n_search != 1:
-            raise ValueError(f"{res}: a w result of {cfg.n_search} speeds has no single final policy; use one "
-                             "speed's folder, or a K result")
         if speedmap not in (None, False):
-            raise ValueError("a speed map applies to a K policy, not to a one-speed w result")
-        base, speeds, smap = ConstantW(w0=jnp.asarray(results.load_w(res / results.w_file(cfg, 0)))), cfg.speeds, None
+            raise ValueError("a speed map applies to a K policy, not to a w result")
+        ws = [jnp.asarray(results.load_w(res / results.w_file(cfg, i))) for i in range(cfg.n_search)]
+        base = (ConstantW(w0=ws[0]) if cfg.n_search == 1 else
+                PerSpeedW(speeds=jnp.asarray(cfg.speeds, jnp.float32), ws=jnp.stack(ws)))
+        speeds, smap = cfg.speeds, None
     else:
         kfile = res / "best_K.json" if cfg.search == "K" else Path(pinning.pinned(cfg, res).init.K)
         if not kfile.is_file():

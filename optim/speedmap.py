@@ -153,6 +153,19 @@ class ConstantW:
         return self.w0
 
 
+@struct.dataclass
+class PerSpeedW:
+    """A w result of several speeds (one search each): at target v, the w found for the nearest of
+    `speeds` (S,) m/s; `ws` (S, 64). Not a policy between the speeds: the lookup is for replaying
+    each speed's own w (robustness), which a K policy interpolates instead."""
+
+    speeds: jax.Array
+    ws: jax.Array
+
+    def w(self, v):
+        return self.ws[jnp.argmin(jnp.abs(self.speeds - v))]
+
+
 # ---------------------------------------------------------------- fitting (optax)
 def fit_monotone(x, y, knots: Sequence[float] = DEFAULT_KNOTS, *, steps: int = FIT_STEPS, lr: float = FIT_LR,
                  smooth: float = FIT_SMOOTH, init: SpeedMap | None = None) -> SpeedMap:

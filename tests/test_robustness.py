@@ -127,6 +127,25 @@ def write_w_result(folder: Path, terrain: dict | None = None) -> Path:
     return folder
 
 
+def test_a_w_result_of_several_speeds_runs_each_speed_on_its_own_w(tmp_path):
+    from experiments import policies, results
+    from neuromech import wparams
+    folder = tmp_path / "w2"
+    folder.mkdir()
+    data = {"name": "w2", "search": "w", "v_tgt": [2.7, 3.3], "t_sim": 1.0, "settle": 0.5, "generations": 0}
+    cfg = config.validate(data, "<t>")
+    (folder / "config.resolved.json").write_text(cfg.model_dump_json())
+    w0 = np.asarray(wparams.defaults(), np.float32)
+    for i, f in enumerate((0.97, 1.03)):
+        wparams.save(folder / results.w_file(cfg, i), np.clip(w0 * f, wparams.lower(), wparams.upper()))
+    fp = policies.load_policy(folder)
+    assert fp.kind == "w" and fp.v_speeds == (2.7, 3.3)
+    got = np.asarray(jax.vmap(fp.policy.w)(jnp.asarray([2.7, 3.3], jnp.float32)))
+    for i in range(2):
+        np.testing.assert_array_equal(got[i], np.asarray(results.load_w(folder / results.w_file(cfg, i)), np.float32))
+    assert not np.array_equal(got[0], got[1])
+
+
 def test_robustness_of_a_stand_in_gives_fractions_and_errors_and_writes_json_and_markdown(tmp_path):
     res = write_w_result(tmp_path / "w1")
     seen = []
