@@ -59,7 +59,7 @@ def _stances(fz_leg: np.ndarray, dt: float, t0: float):
 def measure(w: np.ndarray, v: float, t_end: float, settle: float, dt: float, backend: str,
             th: costs.Thresholds, substeps: int = 1, muscle_substeps: int = 1) -> dict:
     ec = st.EnvConsts.build(dt=dt, backend=backend, substeps=substeps, muscle_substeps=muscle_substeps)
-    sc = scenario.make([v], t_end=t_end, settle=settle)
+    sc = scenario.make([v], t_end=t_end, settle=settle, v_start=v)  # the running start at the target
     n = int(round(t_end / dt))
     traj, m = jax.jit(lambda w: rollout.record(ec, w, jnp.zeros(5), sc, n, 1))(jnp.asarray(w, jnp.float32))
     J, branch = costs.cost_and_branch("w", m, sc, th)
