@@ -205,7 +205,7 @@ def test_start_speed_v_tgt_starts_each_rollout_at_its_first_target(tmp_path):
     sweep = config.validate({**config.load("w_sweep").model_dump(), "start_speed": "v_tgt"}, "x")
     assert [p[0].v_start for p in sweep.scenario_specs()][:3] == [2.0, 2.1, 2.2]
     k = config.validate({**config.load("K_search").model_dump(), "start_speed": "v_tgt"}, "x")
-    assert [s.v_start for s in k.scenario_specs()[0]] == [2.4, 3.9]
+    assert [s.v_start for s in k.scenario_specs()[0]] == [2.4] * 3 + [3.9] * 3  # acc, dec, each on 3 courses
     fixed = config.validate({**config.load("K_search").model_dump(), "start_speed": 3.5}, "x")
     assert {s.v_start for s in fixed.scenario_specs()[0]} == {3.5}
     # absent: the pose's 3.0 m/s, and the resolved config of an earlier run (no such key) still matches
