@@ -2,6 +2,7 @@
 stream per ensemble member, drawn only where it is asked for."""
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -58,7 +59,7 @@ def test_the_noise_has_its_stated_size_per_signal_and_is_white():
     contact flags untouched; the same seed draws the same noise, another seed other noise."""
     base = scenario.ScenarioSpec(label="a", v_tgt=(3.0,), seg_start=(0.0,), t_end=1.0, settle=0.5,
                                  rough_seed=None, rough_start=10.0)
-    noisy = [base.__class__(**{**base.__dict__, "sensor_noise": SIGMA, "noise_seed": k}) for k in (7, 7, 8)]
+    noisy = [dataclasses.replace(base, sensor_noise=SIGMA, noise_seed=k) for k in (7, 7, 8)]
     ec = st.EnvConsts.build(backend="planar", sensor_noise=True)
     x = _samples(ec, [base] + noisy)
     scale = sensors.noise_scale(ec.body)
