@@ -4,8 +4,8 @@
 # back even if a later stage is cut. At most 8 files come back, so the benchmark JSONs travel as bench.tgz.
 # Usage (on the device, repo root, carrying .whl and, if present, .jax_cache_gpu and results/w_sweep):
 #   bash benchmarks/gpu_session.sh [w_sweep_minutes (default 3; 0 = none)]
-# RESUME=1 continues a carried results/$SEARCH (checkpoints); OVERWRITE=1 replaces it; POP=n sets the
-# population; OUTNAME=name writes results/name instead of results/$SEARCH.
+# RESUME=1 continues a carried results/<name> (checkpoints; a search with no checkpoint starts afresh);
+# OVERWRITE=1 replaces it; POP=n sets the population; OUTNAME=name writes results/name (one search only).
 source experiments/device_setup.sh || exit 1
 W_MIN=${1:-3}
 if [ "${BENCH:-1}" != 0 ]; then
@@ -23,14 +23,22 @@ if [ "${BENCH:-1}" != 0 ]; then
   # one archive: at most 8 files come back from a device command
   (cd "$OUT" && tar czf bench.tgz ./*.json bench_log.txt && rm -f ./*.json bench_log.txt)
 fi
+# SEARCH is one config (run for W_MIN minutes) or a chain "name:minutes name:minutes ...", run in order
+# in this one command (a later search may start from an earlier one's result, e.g. dc_table from the
+# K_search just continued); each comes back as $OUT/<name>.tgz with its log inside, packed as soon as it
+# stops. --max-minutes stops a search checkpointed; the outer timeout is a backstop (compile + one
+# generation). Minutes must be integers.
+run_search() {
+  local S=$1 MIN=$2 D=results/${OUTNAME:-$1}
+  timeout $(( MIN * 60 + 80 )) python3 -m experiments.cli run "$S" --out "$D" ${RESUME:+--resume} \
+    ${OVERWRITE:+--overwrite} ${POP:+--population $POP} --max-minutes "$MIN" 2>&1 \
+    | grep -v "Failed to import warp" > "$D.log"
+  echo "$S rc=${PIPESTATUS[0]}"; tail -n 15 "$D.log"
+  tar czf "$OUT/$S.tgz" "$D" "$D.log" 2>/dev/null
+}
 if [ "$W_MIN" != 0 ]; then
-  # SEARCH (default w_sweep) picks the config; --max-minutes stops it checkpointed; the outer timeout is
-  # a backstop (compile + one generation)
-  S=${SEARCH:-w_sweep}; D=results/${OUTNAME:-$S}
-  timeout $(( W_MIN * 60 + 80 )) python3 -m experiments.cli run "$S" --out "$D" ${RESUME:+--resume} \
-    ${OVERWRITE:+--overwrite} ${POP:+--population $POP} --max-minutes "$W_MIN" 2>&1 \
-    | grep -v "Failed to import warp" > "$OUT/$S.log"
-  echo "$S rc=${PIPESTATUS[0]}"; tail -n 15 "$OUT/$S.log"
-  tar czf "$OUT/$S.tgz" "$D" 2>/dev/null
+  for item in ${SEARCH:-w_sweep}; do
+    case $item in *:*) run_search "${item%%:*}" "${item#*:}" ;; *) run_search "$item" "$W_MIN" ;; esac
+  done
 fi
 tar czf "$OUT/jax_cache_gpu.tgz" .jax_cache_gpu 2>/dev/null; ls -la "$OUT"
