@@ -22,12 +22,16 @@ run: $(STAMP)
 
 # two workers: XLA compiles on one core, and compiling is most of the suite's time
 # then the replay and regression tests once per XLA:CPU vector ISA: float32 results differ in their last
-# bits between ISAs, and a committed gait must run on every host, not on the bits of one (docs/model.md)
+# bits between ISAs, and a committed gait must run on every host, not on the bits of one (docs/model.md);
+# the three run side by side, one process each: their time is mostly single-threaded compiling
 ISAS    := SSE4_2 AVX AVX2
 test: $(STAMP)
 	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n 2 tests
-	for isa in $(ISAS); do echo "== XLA_FLAGS=--xla_cpu_max_isa=$$isa"; \
-	  JAX_PLATFORMS=cpu XLA_FLAGS=--xla_cpu_max_isa=$$isa $(BIN)/python -m pytest -q -n 2 -m isa tests || exit $$?; done
+	d=$$(mktemp -d); for isa in $(ISAS); do \
+	  ( JAX_PLATFORMS=cpu XLA_FLAGS=--xla_cpu_max_isa=$$isa $(BIN)/python -m pytest -q -p no:xdist -m isa tests \
+	    > $$d/$$isa.log 2>&1; echo $$? > $$d/$$isa.rc ) & done; wait; rc=0; \
+	for isa in $(ISAS); do echo "== XLA_FLAGS=--xla_cpu_max_isa=$$isa"; cat $$d/$$isa.log; \
+	  r=$$(cat $$d/$$isa.rc); [ "$$r" = 0 ] || rc=$$r; done; rm -rf $$d; exit $$rc
 
 test-x64: $(STAMP)
 	JAX_PLATFORMS=cpu JAX_ENABLE_X64=1 $(BIN)/python -m pytest -q -n 2 tests

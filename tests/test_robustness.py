@@ -23,9 +23,11 @@ def test_push_configs_validate_and_their_push_reaches_the_scenario():
     for name, f in (("push_acc", 80.0), ("push_dec", -80.0)):
         cfg = config.load(name)
         assert cfg.search == "K" and cfg.generations == 0 and cfg.init.K.endswith("results/K_search/best_K.json")
-        (spec,), = cfg.scenario_specs()
-        assert (spec.push_f, spec.push_start, spec.push_end) == ((f, 0.0), (12.0, 0.0), (13.5, 0.0))
-        sc = spec.make()
+        specs, = cfg.scenario_specs()  # the K search's three courses, each with the same push
+        assert [s.label for s in specs] == [f"{name[5:]}_seed{k}" for k in range(3)]
+        for spec in specs:
+            assert (spec.push_f, spec.push_start, spec.push_end) == ((f, 0.0), (12.0, 0.0), (13.5, 0.0))
+        sc = specs[0].make()
         np.testing.assert_allclose(np.asarray(sc.push_f), [f, 0.0])
         np.testing.assert_allclose(np.asarray(sc.push_end), [13.5, 0.0])
         force = lambda t: float(scenario.push_force(sc, jnp.asarray(t)))
@@ -57,7 +59,7 @@ def test_push_list_is_per_segment_and_a_config_without_push_dumps_none():
     d = config.load("push_acc").model_dump(mode="json")
     d["push"] = [{"force": 50.0, "start": 5.0, "duration": 1.0}, {"force": -30.0, "start": 14.0, "duration": 2.0}]
     cfg = config.validate(d, "<test>")
-    (spec,), = cfg.scenario_specs()
+    spec = cfg.scenario_specs()[0][0]
     assert (spec.push_f, spec.push_start, spec.push_end) == ((50.0, -30.0), (5.0, 14.0), (6.0, 16.0))
     d["push"] = d["push"] + [d["push"][0]]
     with pytest.raises(ConfigError, match="at most one push per target segment"):
@@ -179,9 +181,12 @@ def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_pat
     res = tmp_path / "push_acc"
     res.mkdir()
     (res / "config.resolved.json").write_text(config.load("push_acc").model_dump_json())
+    one = {"t_reach": [0.0, 13.5], "v_avg": [2.41, 3.88], "fallen": False}
     (res / "best_measures.json").write_text(json.dumps({"searches": [{"best_J": -998.5, "branch": "success",
-        "scenarios": {"acc_seed0": {"t_reach": [0.0, 13.5], "v_avg": [2.41, 3.88], "fallen": False}}}]}))
-    row, = robustness.speed_change_rows(res)
+        "scenarios": {f"acc_seed{k}": one for k in range(3)}}]}))
+    rows = robustness.speed_change_rows(res)
+    assert [r["scenario"] for r in rows] == ["acc_seed0", "acc_seed1", "acc_seed2"]  # one row per course
+    row = rows[0]
     assert row["dt_reach"] == pytest.approx(1.5) and row["a_tgt"] == pytest.approx(1.0)
     assert row["a_meas"] == pytest.approx((3.88 - 2.41) / 1.5) and row["push"][0]["force"] == 80.0
     assert cli.main(["accel", str(res)]) == 0
