@@ -62,12 +62,18 @@ def evaluate_fn(ec: step_mod.EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, scen: S
     """
     if w.ndim == 4 and w.shape[2] == 1:  # static: shapes decide, never values
         w = w[:, :, 0]
+    P, C = w.shape[:2]
 
     def one(w1, dc1, sc1, s01):
         return rollout(ec, w1, dc1, sc1, s01, n_steps, unroll)[0]
 
-    per_sc = jax.vmap(one, in_axes=(0, 0, 0, 0))
-    return jax.vmap(per_sc, in_axes=(0, 0, None, None))(w, dc, scen, s0)
+    # one vmap over the P * C (member, column) pairs, not a vmap over members of a vmap over columns:
+    # batching the scan body (~7,700 equations) once instead of twice halves the trace and lowering time
+    # and shortens the compile (benchmarks/NOTES.md §5); the columns are broadcast over the members
+    rows = lambda x: x.reshape((P * C,) + x.shape[2:])
+    per_member = lambda x: rows(jnp.broadcast_to(x[None], (P,) + x.shape))
+    m = jax.vmap(one)(rows(w), rows(dc), jax.tree.map(per_member, scen), jax.tree.map(per_member, s0))
+    return jax.tree.map(lambda x: x.reshape((P, C) + x.shape[1:]), m)
 
 
 # ec static: its arrays are compiled in as constants (EnvConsts hashes by value), as when the stored
