@@ -1,8 +1,10 @@
-"""The `neuromech` CLI end to end on the smoke config with the real environment (subprocesses), and
-the runner's result files (in process, no environment needed).
+"""The `neuromech` CLI end to end on the smoke config with the real environment (run and resume as
+subprocesses of `python -m experiments.cli`, the rest through its entry point in this process), and the
+runner's result files (in process, no environment needed).
 
-The smoke test is the slow test of the optimiser suite (a few minutes on a 2-core CPU: every
-subprocess compiles the batched rollout; a shared persistent compilation cache makes later ones cheaper).
+The smoke test is the slow test of the optimiser suite (about two minutes on a 2-core CPU: each
+subprocess and the replay compile the batched rollout; a shared persistent compilation cache makes
+later ones cheaper).
 """
 from __future__ import annotations
 
@@ -34,24 +36,27 @@ def history(out: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_list_names_every_config_with_its_search_kind():
-    r = neuromech("list")
-    assert r.returncode == 0, r.stderr
-    lines = dict(line.split(None, 1) for line in r.stdout.strip().splitlines())
+# these two call the CLI's entry point in this process (a subprocess costs seconds of imports); the
+# smoke test below runs the real `python -m experiments.cli` end to end
+def test_list_names_every_config_with_its_search_kind(capsys):
+    from experiments import cli
+    assert cli.main(["list"]) == 0
+    lines = dict(line.split(None, 1) for line in capsys.readouterr().out.strip().splitlines())
     assert lines["smoke"].startswith("[w] ") and lines["K_search"].startswith("[K] ")
     assert lines["dc_C5_acc"].startswith("[dc] ") and len(lines) >= 15
 
 
-def test_invalid_config_exits_2_and_names_key(tmp_path):
+def test_invalid_config_exits_2_and_names_key(tmp_path, capsys):
+    from experiments import cli
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\nsearch = "w"\nv_tgt = [3.0]\npopulation = 2\n')
-    r = neuromech("run", str(bad), "--out", str(tmp_path / "o"))
-    assert r.returncode == 2
-    assert str(bad) in r.stderr and "population: Input should be greater than or equal to 4" in r.stderr
+    assert cli.main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "population: Input should be greater than or equal to 4" in err
     assert not (tmp_path / "o").exists()
 
 
-def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
+def test_smoke_run_writes_results_resumes_and_replays(tmp_path, capsys):
     out = tmp_path / "smoke"
     r = neuromech("run", "smoke", "--out", str(out), "--generations", "2")
     assert r.returncode == 0, r.stderr[-3000:]
@@ -83,9 +88,10 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
     assert bm["searches"][0]["best_J"] == pytest.approx(best[1], rel=1e-6)
     assert sorted(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())[-1] == 2
 
-    # a second run into the same folder must not clobber it
-    r = neuromech("run", "smoke", "--out", str(out))
-    assert r.returncode == 2 and "--resume" in r.stderr
+    # a second run into the same folder must not clobber it (the entry point in this process: it stops
+    # before any JAX work)
+    from experiments import cli
+    assert cli.main(["run", "smoke", "--out", str(out)]) == 2 and "--resume" in capsys.readouterr().err
 
     # a run written before a config key existed (here start_speed) still resumes: the key's default
     # reproduces the old behaviour
@@ -106,13 +112,14 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path):
     assert float(rows3[2]["best_so_far"]) <= best[1]
 
     # replay re-evaluates the stored best at the search's batch layout and reproduces its J exactly
-    r = neuromech("replay", str(out))
-    assert r.returncode == 0, r.stderr[-3000:]
-    mo = re.search(r"search 0 \(v_tgt 3.00 m/s\): J = (\S+) \[(\w+)\], stored best J = (\S+)", r.stdout)
-    assert mo, r.stdout
+    # (in this process: the same code as `neuromech replay`, without a third start of JAX)
+    assert cli.main(["replay", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    mo = re.search(r"search 0 \(v_tgt 3.00 m/s\): J = (\S+) \[(\w+)\], stored best J = (\S+)", stdout)
+    assert mo, stdout
     assert mo.group(1) == mo.group(3)  # printed to 6 digits
     assert float(mo.group(3)) == pytest.approx(float(rows3[2]["best_so_far"]), rel=1e-5)
-    assert "v3.00: fallen = " in r.stdout
+    assert "v3.00: fallen = " in stdout
 
 
 # ---------------------------------------------------------------- the runner's result files (no env needed)
