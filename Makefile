@@ -31,7 +31,7 @@ test: $(STAMP)
 	  ( JAX_PLATFORMS=cpu XLA_FLAGS=--xla_cpu_max_isa=$$isa $(BIN)/python -m pytest -q -p no:xdist -m isa tests \
 	    > $$d/$$isa.log 2>&1; echo $$? > $$d/$$isa.rc ) & done; wait; rc=0; \
 	for isa in $(ISAS); do echo "== XLA_FLAGS=--xla_cpu_max_isa=$$isa"; cat $$d/$$isa.log; \
-	  r=$$(cat $$d/$$isa.rc); [ "$$r" = 0 ] || rc=$$r; done; rm -rf $$d; exit $$rc
+	  r=$$(cat $$d/$$isa.rc 2>/dev/null || echo 1); [ "$$r" = 0 ] || rc=$${r:-1}; done; rm -rf $$d; exit $$rc
 
 test-x64: $(STAMP)
 	JAX_PLATFORMS=cpu JAX_ENABLE_X64=1 $(BIN)/python -m pytest -q -n 2 tests

@@ -29,12 +29,13 @@ fi
 # stops. --max-minutes stops a search checkpointed; the outer timeout is a backstop (compile + one
 # generation). Minutes must be integers.
 run_search() {
-  local S=$1 MIN=$2 D=results/${OUTNAME:-$1}
+  local S=$1 MIN=$2 D=results/${OUTNAME:-$1} L=logs/${OUTNAME:-$1}.log  # logs/ is git-ignored
+  mkdir -p logs
   timeout $(( MIN * 60 + 80 )) python3 -m experiments.cli run "$S" --out "$D" ${RESUME:+--resume} \
     ${OVERWRITE:+--overwrite} ${POP:+--population $POP} --max-minutes "$MIN" 2>&1 \
-    | grep -v "Failed to import warp" > "$D.log"
-  echo "$S rc=${PIPESTATUS[0]}"; tail -n 15 "$D.log"
-  tar czf "$OUT/$S.tgz" "$D" "$D.log" 2>/dev/null
+    | grep -v "Failed to import warp" > "$L"
+  echo "$S rc=${PIPESTATUS[0]}"; tail -n 15 "$L"
+  tar czf "$OUT/$S.tgz" "$D" "$L" 2>/dev/null
 }
 if [ "$W_MIN" != 0 ]; then
   for item in ${SEARCH:-w_sweep}; do
