@@ -36,21 +36,23 @@ RTOL_X64 = 1e-10  # float64: jit/vmap and eager differ only by operation order
 
 def _distinct_states(ec, sc, n, seed):
     """n distinct states away from rest: s0 with perturbed pose, speeds, fibre lengths and a full
-    sensor history (cheaper than warm-up rollouts, and every leaf that matters differs)."""
-    s0 = st.reset(ec, sc)
+    sensor history (cheaper than warm-up rollouts, and every leaf that matters differs). Built in numpy
+    from one jitted reset: run op by op, the same construction compiles every primitive and costs
+    seconds."""
+    s0 = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: st.reset(ec, sc))())
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
         ps = s0.phys
         dt_ = ps.qpos.dtype
-        qpos = ps.qpos + jnp.asarray(rng.normal(size=9) * 0.03, dt_)
-        qvel = ps.qvel + jnp.asarray(rng.normal(size=9) * 0.3, dt_)
-        l_ce = ps.mus.l_ce * jnp.asarray(1 + 0.02 * rng.normal(size=(2, 9)), dt_)
-        act = jnp.asarray(rng.uniform(0.01, 0.6, size=(2, 9)), dt_)
-        ring = s0.ring_aff * jnp.asarray(1 + 0.01 * rng.normal(size=s0.ring_aff.shape), dt_)
+        qpos = ps.qpos + (rng.normal(size=9) * 0.03).astype(dt_)
+        qvel = ps.qvel + (rng.normal(size=9) * 0.3).astype(dt_)
+        l_ce = ps.mus.l_ce * (1 + 0.02 * rng.normal(size=(2, 9))).astype(dt_)
+        act = rng.uniform(0.01, 0.6, size=(2, 9)).astype(dt_)
+        ring = s0.ring_aff * (1 + 0.01 * rng.normal(size=s0.ring_aff.shape)).astype(dt_)
         out.append(s0.replace(phys=ps.replace(qpos=qpos, qvel=qvel, mus=ps.mus.replace(l_ce=l_ce, act=act)),
-                              ring_aff=ring, t=jnp.asarray(60, jnp.int32)))
-    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *out)
+                              ring_aff=ring, t=np.asarray(60, np.int32)))
+    return jax.tree_util.tree_map(lambda *x: np.stack(x), *out)
 
 
 def test_jit_vmap_step_equals_unbatched_step_for_each_member_in_float64():
