@@ -13,11 +13,23 @@ slides hard under a large normal damping (a Painlevé-like jam, where the system
 for any method). For matrices whose symmetric part is positive definite, elimination without row
 exchanges meets no zero pivot and its growth is bounded (Golub & Van Loan, Sec. 4.4); the CPU
 branch pivots anyway.
+
+Every dot of the step is float32 at full precision (`HIGHEST`, `matmul`). At JAX's default precision
+a GPU computes float32 dots in TF32 (inputs rounded to a 10-bit mantissa): a different plant from the
+CPU's, on which the K policy found on an H100 runs 0.1-0.16 m/s faster at 2.4 m/s than in float32
+(docs/model.md, "Dot precision").
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+HIGHEST = jax.lax.Precision.HIGHEST
+
+
+def matmul(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """a @ b in full float32 on every platform."""
+    return jnp.matmul(a, b, precision=HIGHEST)
 
 
 def solve(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from neuromech import dense
-
+from neuromech.dense import matmul as _mm
 N_ITER = 4  # active-set rounds; a running gait settles in <= 3 (tests/test_contact.py counts them)
 
 
@@ -97,8 +97,8 @@ def _solve_modes(rows: Rows, jac, mass, p_free, dt, on, cap):
     c, g, couple = _mode_law(rows, on, cap)
     gj = _couple(n_u, g[:, None] * jac, couple)  # (m, NQ) = (I + h) diag(g) J
     hc = _couple(n_u, c, couple)  # (m,) = (I + h) c
-    v = dense.solve(mass - dt * (jac.T @ gj), p_free + dt * (jac.T @ hc))
-    return v, hc + gj @ v
+    v = dense.solve(mass - dt * _mm(jac.T, gj), p_free + dt * _mm(jac.T, hc))
+    return v, hc + _mm(gj, v)
 
 
 def step(mass: jnp.ndarray, r: jnp.ndarray, qvel: jnp.ndarray, rows: Rows, dt: float,
@@ -109,13 +109,13 @@ def step(mass: jnp.ndarray, r: jnp.ndarray, qvel: jnp.ndarray, rows: Rows, dt: f
     the caps from the last step's forces settled worse (benchmarks/NOTES.md)."""
     n_u = rows.a_n.shape[0]
     jac = jnp.concatenate([rows.jac_n, rows.jac_t])  # (m, NQ)
-    p_free = mass @ qvel + dt * r  # momentum the step reaches without the rows
+    p_free = _mm(mass, qvel) + dt * r  # momentum the step reaches without the rows
 
     # a Python loop, unrolled at trace time: n_iter is small and a while loop costs a launch per round on GPU
     on, cap = rows.a_n > 0.0, jnp.zeros_like(rows.a_t)
     for _ in range(n_iter):
         v, f = _solve_modes(rows, jac, mass, p_free, dt, on, cap)
-        u = jac @ v
+        u = _mm(jac, v)
         on_next, cap_next = _modes(rows, u[:n_u], u[n_u:])
         settled = jnp.all(on_next == on) & jnp.all(cap_next == cap)
         on, cap = on_next, cap_next
@@ -125,6 +125,6 @@ def step(mass: jnp.ndarray, r: jnp.ndarray, qvel: jnp.ndarray, rows: Rows, dt: f
     f_t = jnp.clip(f[n_u:], -lim, lim)
     f_all = jnp.concatenate([f_n, f_t])
     # the velocity of exactly the projected forces (a no-op on v once the modes have settled)
-    v_out = dense.solve_spd(mass, p_free + dt * (jac.T @ f_all))
+    v_out = dense.solve_spd(mass, p_free + dt * _mm(jac.T, f_all))
     return Solution(qvel=v_out, f_n=f_n, f_t=f_t, settled=settled)
 

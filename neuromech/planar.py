@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from neuromech.body import G, Segments
+from neuromech.dense import HIGHEST
 
 # pitch selector e_b (7, 9): body pitch = e_b · q (trunk, thigh_r, shank_r, foot_r, thigh_l, shank_l, foot_l)
 _E = np.zeros((7, 9))
@@ -72,9 +73,10 @@ def mass_and_bias(seg: Segments, q: jnp.ndarray, qd: jnp.ndarray, gravity: float
     jac = jax.jacfwd(f)(q)  # (7, 2, 9)
     acc_c = jax.jvp(lambda x: jax.jvp(f, (x,), (qd,))[1], (q,), (qd,))[1]  # (7, 2) J̇ q̇
     e = jnp.asarray(_E, q.dtype)
-    mass = jnp.einsum("b,bki,bkj->ij", m, jac, jac) + jnp.einsum("b,bi,bj->ij", jnp.asarray(i, q.dtype), e, e)
+    mass = (jnp.einsum("b,bki,bkj->ij", m, jac, jac, precision=HIGHEST)
+            + jnp.einsum("b,bi,bj->ij", jnp.asarray(i, q.dtype), e, e, precision=HIGHEST))
     acc = acc_c + jnp.asarray([0.0, gravity], q.dtype)
-    return mass, jnp.einsum("b,bki,bk->i", m, jac, acc)
+    return mass, jnp.einsum("b,bki,bk->i", m, jac, acc, precision=HIGHEST)
 
 
 def mass_matrix(seg: Segments, q: jnp.ndarray) -> jnp.ndarray:

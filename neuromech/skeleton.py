@@ -166,11 +166,13 @@ def advance(m: mjx.Model, d0: mjx.Data, qpos: jnp.ndarray, qvel: jnp.ndarray, qf
 
 
 def mass_and_bias(m: mjx.Model, d0: mjx.Data, qpos: jnp.ndarray, qvel: jnp.ndarray):
-    """MJX's mass matrix (9, 9) and bias forces (9,) at (qpos, qvel)."""
-    d = d0.replace(qpos=qpos, qvel=qvel)
-    d = mjx.fwd_position(m, d)
-    d = mjx.fwd_velocity(m, d)
-    return mjx.full_m(m, d), d.qfrc_bias
+    """MJX's mass matrix (9, 9) and bias forces (9,) at (qpos, qvel). MJX's own dots are traced at full
+    float32 precision, as the planar skeleton's (`dense.HIGHEST`: a GPU's default is TF32)."""
+    with jax.default_matmul_precision("highest"):
+        d = d0.replace(qpos=qpos, qvel=qvel)
+        d = mjx.fwd_position(m, d)
+        d = mjx.fwd_velocity(m, d)
+        return mjx.full_m(m, d), d.qfrc_bias
 
 
 def integrate(qpos, qvel, mass, bias, qfrc, damping, dt: float):

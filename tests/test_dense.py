@@ -1,4 +1,5 @@
-"""The GPU branch of the small solves (unpivoted Gauss-Jordan) agrees with LAPACK on the step's matrices."""
+"""The GPU branch of the small solves (unpivoted Gauss-Jordan) agrees with LAPACK on the step's matrices, and
+every dot product of the environment step is full float32 on every platform (a GPU's default is TF32)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -39,3 +40,21 @@ def test_both_branches_take_vectors_and_matrices():
             x = jax.jit(f)(a, b)
             assert x.shape == b.shape
             np.testing.assert_allclose(np.asarray(a @ x), np.asarray(b), rtol=0, atol=1e-3 * float(jnp.abs(b).max()))
+
+
+@pytest.mark.parametrize("backend", ["planar", "mjx"])
+def test_every_dot_of_the_environment_step_asks_for_full_float32(backend):
+    """At JAX's default precision an H100 computes float32 dots in TF32 (10-bit mantissa): a plant that
+    differs from the CPU's enough that the K policy searched on it runs 0.1 m/s faster at 2.4 m/s
+    there than in float32 (docs/model.md). The lowered step (read, not compiled) must name HIGHEST on
+    every dot, our own (planar skeleton, implicit contact) and MJX's."""
+    from envs import scenario, step as st
+    from neuromech import wparams
+    ec = st.EnvConsts.build(backend=backend)
+    sc = scenario.make([3.0], t_end=1.0)
+    s0 = jax.eval_shape(lambda: st.reset(ec, sc))
+    w = jnp.asarray(wparams.defaults(), jnp.float32)
+    text = jax.jit(lambda s: st.step(ec, w, jnp.zeros(5), sc, s)).lower(s0).as_text()
+    dots = [line for line in text.splitlines() if "stablehlo.dot_general" in line]
+    assert len(dots) >= 10  # the mass matrix, the bias and the implicit step's products
+    assert all("precision = [HIGHEST, HIGHEST]" in line for line in dots), [d for d in dots if "HIGHEST" not in d][:2]
