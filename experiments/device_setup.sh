@@ -8,6 +8,9 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
   || { echo "device_setup: wheel install failed" >&2; return 1; }
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/.jax_cache_gpu
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
+# float32 dots in float32, as on the CPU: a GPU's default is TF32. The step asks for it itself
+# (neuromech/dense.py); this covers the rest, the CMA-ES algebra included (docs/model.md, "Dot precision")
+export JAX_DEFAULT_MATMUL_PRECISION=highest
 mkdir -p .jax_cache_gpu
 neuromech() { python3 -m experiments.cli "$@"; }
 # stage SECONDS NAME SCRIPT ARGS...: one benchmark stage under its own timeout, its JSON in $OUT/NAME.json
