@@ -16,8 +16,8 @@ branch pivots anyway.
 
 Every dot of the step is float32 at full precision (`HIGHEST`, `matmul`). At JAX's default precision
 a GPU computes float32 dots in TF32 (inputs rounded to a 10-bit mantissa): a different plant from the
-CPU's, on which the K policy found on an H100 runs 0.1-0.16 m/s faster at 2.4 m/s than in float32
-(docs/model.md, "Dot precision").
+CPU's: the K policy found on an H100 ran its 2.4 m/s start at 2.42-2.43 m/s there and runs it at
+2.31-2.32 m/s in float32 (docs/model.md, "Dot precision").
 """
 from __future__ import annotations
 

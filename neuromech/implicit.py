@@ -34,6 +34,7 @@ from flax import struct
 
 from neuromech import dense
 from neuromech.dense import matmul as _mm
+
 N_ITER = 4  # active-set rounds; a running gait settles in <= 3 (tests/test_contact.py counts them)
 
 
