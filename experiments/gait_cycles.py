@@ -71,11 +71,13 @@ def cycle_quantities(d: dict, r: int, leg: int = 0) -> dict[str, np.ndarray]:
     }
 
 
-def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = 0,
+def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = -1,
                 threshold: float = TD_THRESHOLD) -> dict:
     """Cut rollout r at the touch-downs of `leg`, resample every cycle to 0..100 % (N_CYCLE samples).
 
     Cycles are kept if they lie inside v_avg window `window` (None: anywhere) and end before a fall.
+    The default is the last window, the speed a schedule ends at: the window `plots_fig3.fig3_measures`
+    measures, so the figure's legend and the gait-measure table name the same speed.
     If none lies in the window, every complete cycle before a fall is used but the first (the start
     transient). Returns {"pct": (N_CYCLE,), "<quantity>": (n_cycles, N_CYCLE), "stance_pct": (n_cycles,),
     "speed": (n_cycles,) m/s, "bounds": (n_cycles, 2) s, "in_window": bool}.

@@ -5,7 +5,7 @@
 Figures land next to the result: `RESULT/fig3.png`, `fig3.svg`, ... (docs/figures.md).
 
   Fig. 3  gait cycle of the right leg (trunk lean, hip / knee / ankle angles, joint torques, vertical
-          ground force), mean +- sd over the cycles inside each rollout's first v_avg window.
+          ground force), mean +- sd over the cycles inside each rollout's last v_avg window.
   Fig. 4  (a) commanded vs actual speed, (b) step length vs actual speed. A w result: its
           `sweep.json` + `best_measures.json` (no simulation). A K or dc result: the K policy run at
           constant commands (`RESULT/kcurve.json`, recorded on first use; with the stored speed map

@@ -124,6 +124,16 @@ def test_fig3_plots_cycle_mean_of_trajectory_in_paper_sign_convention():
     np.testing.assert_allclose(g["speed"], 3.0, atol=1e-6)
 
 
+def test_fig3_draws_the_window_its_measure_table_measures_the_last_of_a_schedule():
+    d = synthetic_trajectory(v_seg=(3.0, 3.0), seg_start=(0.0, 3.0), t_end=6.0)
+    d["win_start"][:] = (1.0, 3.5)  # two v_avg windows: Fig. 3 and fig3_measures both take the last
+    d["win_end"][:] = (2.9, 6.0)
+    g = plots.fig3(d).fig3_data["v3.00"]
+    assert g["in_window"]
+    np.testing.assert_allclose(g["bounds"][:, 0], [3.85, 4.55, 5.25], atol=1e-3)
+    assert "v3.00" in plots.fig3_measures(d)
+
+
 def test_fig3_skips_rollout_without_complete_cycle_with_message():
     d = synthetic_trajectory(t_end=0.6, win=(0.0, 0.6))  # one touch-down only
     msgs = []
