@@ -82,12 +82,14 @@ def _human_fig3(axs, cycles: dict, body_mass: float) -> None:
     """Grey: the human curves (experiments.human) at the recorded speeds nearest the model's rollouts,
     darker for faster, one per speed."""
     speeds = sorted({human.curve("knee_angle", float(np.mean(g["speed"])))["speed_m_s"] for g in cycles.values()})
+    drawn = set()  # (panel, label): a quantity recorded at fewer speeds (the torques) is drawn once
     for k, v in enumerate(speeds):
         grey = str(0.75 - 0.45 * k / max(len(speeds) - 1, 1))
         for key, row, col, _, _ in FIG3_PANELS:
             h = human.fig3_curve(key, v, body_mass)
-            if h is None:
+            if h is None or (key, h[3]) in drawn:
                 continue
+            drawn.add((key, h[3]))
             pct, mean, sd, lab = h
             ax = axs[row, col]
             ax.fill_between(pct, mean - sd, mean + sd, color=grey, alpha=0.25, lw=0, zorder=0)

@@ -134,6 +134,18 @@ def test_fig3_draws_the_window_its_measure_table_measures_the_last_of_a_schedule
     assert "v3.00" in plots.fig3_measures(d)
 
 
+def test_fig3_draws_each_human_curve_once_per_panel_also_where_it_has_fewer_speeds():
+    d = synthetic_trajectory(labels=("slow", "fast"))
+    d["qpos"][1][:, 0] = 0.5 + 4.0 * d["t"][1]  # the second rollout at 4 m/s: human curves at 3 and 4 m/s
+    fig = plots.fig3(d)
+    for ax in fig.axes:
+        human = [ln.get_label() for ln in ax.get_lines() if str(ln.get_gid()).startswith("human:")]
+        assert len(human) == len(set(human)), human  # label = the human curve's own speed and source
+    gids = set(_lines(fig))
+    assert {"human:hip:3", "human:hip:4"} <= gids  # angles: one curve per recorded speed
+    assert sum(g.startswith("human:tau_hip:") for g in gids) == 1  # torques: recorded at one speed only
+
+
 def test_fig3_skips_rollout_without_complete_cycle_with_message():
     d = synthetic_trajectory(t_end=0.6, win=(0.0, 0.6))  # one touch-down only
     msgs = []
