@@ -18,6 +18,7 @@ import numpy as np
 
 DATA = Path(__file__).resolve().parent / "data" / "human_running.json"
 G = 9.81
+MIN_STANCE = 0.02  # s: a swing foot grazing the ground for a few ms (~0 BW) is not a stance (as the dt table)
 # Fig. 3 panel key -> human curve quantity, and the factor from the human unit to the panel's
 FIG3_QUANTITY = {"hip": "hip_angle", "knee": "knee_angle", "ankle": "ankle_angle", "grf": "vgrf",
                  "tau_hip": "hip_moment", "tau_knee": "knee_moment", "tau_ankle": "ankle_moment"}
@@ -79,8 +80,9 @@ def gait_measures(t: np.ndarray, fz: np.ndarray, knee_flex_deg: np.ndarray, trun
     """The table's measures of one recorded rollout over [t0, t1] s.
 
     t (n,) s; fz (n, 2) N vertical GRF per leg; knee_flex_deg (n, 2); trunk_deg (n,); x (n,) m pelvis.
-    Stance = fz > 20 N (as the human data). Step length = distance / steps; contact and flight per
-    step; vGRF peak and its timing per stance; knee peaks per stance / per swing.
+    Stance = fz > 20 N (as the human data) for at least MIN_STANCE. Step length = distance / steps;
+    contact and flight per step; vGRF peak (the largest sample) and its timing per stance; knee peaks
+    per stance / per swing.
     """
     t = np.asarray(t, np.float64)
     sel = (t >= t0) & (t <= t1)
@@ -89,6 +91,10 @@ def gait_measures(t: np.ndarray, fz: np.ndarray, knee_flex_deg: np.ndarray, trun
         on = np.asarray(fz[:, leg], np.float64) > 20.0
         up = np.flatnonzero(~on[:-1] & on[1:]) + 1
         down = np.flatnonzero(on[:-1] & ~on[1:]) + 1
+        ends = [down[down > a][0] if (down > a).any() else None for a in up]
+        keep = [e is None or t[e] - t[a] >= MIN_STANCE for a, e in zip(up, ends)]
+        up = up[np.asarray(keep, bool)] if len(up) else up  # grazes: neither a stance nor a step
+        down = np.asarray([e for e, k in zip(ends, keep) if k and e is not None], int)
         for a in up:
             later = down[down > a]
             if not len(later) or t[a] < t0 or t[later[0]] > t1:

@@ -146,6 +146,21 @@ def test_fig3_draws_each_human_curve_once_per_panel_also_where_it_has_fewer_spee
     assert sum(g.startswith("human:tau_hip:") for g in gids) == 1  # torques: recorded at one speed only
 
 
+def test_gait_measures_count_stances_of_both_legs_and_not_a_swing_foot_grazing_the_ground():
+    from experiments import human
+    dt, T, W = 5e-4, 0.7, MASS * 9.81  # 0.5 ms samples; cycle T, the left leg half a cycle behind
+    t = np.arange(0.0, 4.2, dt)
+    fz = np.stack([_fn(((t - TD0) / T) % 1.0), _fn(((t - TD0) / T + 0.5) % 1.0)], -1)
+    graze = ((t - TD0) / T) % 1.0
+    fz[(graze > 0.70) & (graze < 0.70 + 0.004 / T), 0] = 30.0  # a 4 ms graze in the right leg's swing
+    m = human.gait_measures(t, fz, np.zeros_like(fz), np.zeros(t.size), 3.0 * t, W, 1.0, 4.2, 4.0)
+    np.testing.assert_allclose(m["contact_time"], STANCE * T, atol=2e-3)  # 20 N: 0.8 ms in at each end
+    np.testing.assert_allclose(m["step_frequency"], 2.0 / T, rtol=1e-3)  # a step per leg per cycle
+    np.testing.assert_allclose(m["step_length"], 3.0 * T / 2.0, rtol=1e-3)
+    np.testing.assert_allclose(m["vgrf_peak"], 2.5, rtol=1e-3)  # the sine hump's top, not the graze's 30 N
+    np.testing.assert_allclose(m["vgrf_peak_pct"], 50.0, atol=1.0)
+
+
 def test_fig3_skips_rollout_without_complete_cycle_with_message():
     d = synthetic_trajectory(t_end=0.6, win=(0.0, 0.6))  # one touch-down only
     msgs = []
