@@ -123,6 +123,7 @@ class Trajectory:
     tau: jnp.ndarray  # (n, 2, 3) N m muscle joint torques on the inner angles
     tau_lim: jnp.ndarray  # (n, 2, 3) N m passive joint-stop torques on the inner angles (applied last step)
     grf: jnp.ndarray  # (n, 2, 2) N foot ground force [F_t, F_n] summed over heel and ball
+    grf_peak: jnp.ndarray  # (n, 2) N largest F_n of each foot over the `stride` steps up to the sample
     stim: jnp.ndarray  # (n, 2, 9) stimulation reaching the muscles
     act: jnp.ndarray  # (n, 2, 9)
     f_mtu: jnp.ndarray  # (n, 2, 9) N
@@ -133,16 +134,22 @@ class Trajectory:
     done: jnp.ndarray  # (n,) bool
 
 
-def _sample(ec: step_mod.EnvConsts, sc: Scenario, s: step_mod.EnvState) -> Trajectory:
-    """The recorded signals of state s. The ground force is the one `envs.physics.sense` reports for
-    the state (what the step applies), read here and nowhere else."""
+def _foot_grf(ec: step_mod.EnvConsts, sc: Scenario, s: step_mod.EnvState):
+    """(2, 2) N ground force [F_t, F_n] of each foot in state s: the one `envs.physics.sense` reports
+    (what the step applies), read here and nowhere else; and the sensed data it came with."""
+    sd, _ = physics.sense(ec.phys, s.phys, sc.terrain)
+    return jnp.sum(sd.grf, axis=1), sd
+
+
+def _sample(ec: step_mod.EnvConsts, sc: Scenario, s: step_mod.EnvState, grf_peak: jnp.ndarray) -> Trajectory:
+    """The recorded signals of state s; grf_peak (2,) N from the steps since the last sample."""
     ps = s.phys
-    sd, _ = physics.sense(ec.phys, ps, sc.terrain)
+    grf, sd = _foot_grf(ec, sc, s)
     stim = jnp.reshape(delay.read(s.ring_eff, s.t - 1, ec.eff_steps), (2, 9))
     tau = muscles.joint_torques(ec.phys.mtu, sd.phi, sd.mus_out.f_mtu)
     t = s.t.astype(ps.qpos.dtype) * ec.dt
     return Trajectory(t=t, qpos=ps.qpos, qvel=ps.qvel, phi=sd.phi, tau=tau, tau_lim=ps.tau_lim,
-                      grf=jnp.sum(sd.grf, axis=1),
+                      grf=grf, grf_peak=grf_peak,
                       stim=stim, act=ps.mus.act, f_mtu=sd.mus_out.f_mtu, vx=ps.qvel[0], v_step=s.meas.v_step,
                       v_tgt=target_speed(sc, t), phase=s.phase, done=s.done)
 
@@ -155,9 +162,14 @@ def record(ec: step_mod.EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario
         raise ValueError(f"n_steps = {n_steps} is not a multiple of stride = {stride}")
     s0 = step_mod.reset(ec, sc, pose, vx=vx)
 
+    def one(c, _):  # an impact spike lasts a few steps: a sample every `stride` steps can miss it
+        s, peak = c
+        s = step_mod.step(ec, w, dc, sc, s)
+        return (s, jnp.maximum(peak, _foot_grf(ec, sc, s)[0][:, 1])), None
+
     def chunk(s, _):
-        s, _ = jax.lax.scan(lambda c, _: (step_mod.step(ec, w, dc, sc, c), None), s, None, length=stride)
-        return s, _sample(ec, sc, s)
+        (s, peak), _ = jax.lax.scan(one, (s, jnp.zeros(2, s.phys.qpos.dtype)), None, length=stride)
+        return s, _sample(ec, sc, s, peak)
 
     s, traj = jax.lax.scan(chunk, s0, None, length=n_steps // stride)
     return traj, s.meas

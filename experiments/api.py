@@ -5,6 +5,7 @@
     traj = res.record(res.scenario(v_tgt=3.2, t_end=10.0, rough_seed=0), stride=10)
     traj.phi    # (n, 2, 3) rad inner joint angles [hip, knee, ankle] per leg (right, left)
     traj.grf    # (n, 2, 2) N ground force per foot [F_t, F_n]
+    traj.grf_peak  # (n, 2) N largest F_n per foot over the steps since the last sample
 
 `Result` holds the config a result was made with and its stored best (the parameter map whose z = 0 is
 that best, exactly as `neuromech replay` uses it). `scenario` builds an `envs.scenario.ScenarioSpec` with

@@ -68,6 +68,7 @@ def cycle_quantities(d: dict, r: int, leg: int = 0) -> dict[str, np.ndarray]:
         "grf": np.asarray(d["grf"][r][:, leg, 1], np.float64) / (mass * G),
         **({f"lim_{j}": np.asarray(d["tau_lim"][r][:, leg, k], np.float64) for k, j in enumerate(("hip", "knee", "ankle"))}
            if "tau_lim" in d else {}),
+        **({"grf_peak": np.asarray(d["grf_peak"][r][:, leg], np.float64) / (mass * G)} if "grf_peak" in d else {}),
     }
 
 
@@ -80,7 +81,9 @@ def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = -1,
     measures, so the figure's legend and the gait-measure table name the same speed.
     If none lies in the window, every complete cycle before a fall is used but the first (the start
     transient). Returns {"pct": (N_CYCLE,), "<quantity>": (n_cycles, N_CYCLE), "stance_pct": (n_cycles,),
-    "speed": (n_cycles,) m/s, "bounds": (n_cycles, 2) s, "in_window": bool}.
+    "speed": (n_cycles,) m/s, "bounds": (n_cycles, 2) s, "in_window": bool}, and where the recording has
+    `grf_peak`, each cycle's largest vertical force over every step, "grf_peak_bw" (n_cycles,) body weights,
+    at "grf_peak_pct" (n_cycles,) % of the cycle (to the sample interval).
     """
     t = np.asarray(d["t"][r], np.float64)
     q = cycle_quantities(d, r, leg)
@@ -99,8 +102,10 @@ def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = -1,
             in_window = False
             bounds = bounds[1:]
     pct = np.linspace(0.0, 100.0, N_CYCLE)
+    peak = q.pop("grf_peak", None)  # not resampled: interpolating a spike between samples smears it
     out = {k: np.zeros((len(bounds), N_CYCLE)) for k in q}
     stance, speed = np.zeros(len(bounds)), np.zeros(len(bounds))
+    peak_bw, peak_pct = np.full(len(bounds), np.nan), np.full(len(bounds), np.nan)
     x = np.asarray(d["qpos"][r][:, 0], np.float64)
     for c, (a, b) in enumerate(bounds):
         tc = a + pct / 100.0 * (b - a)
@@ -109,6 +114,12 @@ def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = -1,
         lo = los[(los > a) & (los < b)]
         stance[c] = 100.0 * (lo[0] - a) / (b - a) if lo.size else np.nan
         speed[c] = (np.interp(b, t, x) - np.interp(a, t, x)) / (b - a)
+        if peak is not None:
+            sel = np.flatnonzero((t > a) & (t <= b))
+            k = sel[np.argmax(peak[sel])]
+            peak_bw[c], peak_pct[c] = peak[k], 100.0 * (t[k] - a) / (b - a)
     out.update(pct=pct, stance_pct=stance, speed=speed, bounds=np.asarray(bounds).reshape(-1, 2),
                in_window=in_window)
+    if peak is not None:
+        out.update(grf_peak_bw=peak_bw, grf_peak_pct=peak_pct)
     return out

@@ -76,10 +76,13 @@ def human_measure(quantity: str, speed: float) -> dict | None:
 
 
 def gait_measures(t: np.ndarray, fz: np.ndarray, knee_flex_deg: np.ndarray, trunk_deg: np.ndarray,
-                  x: np.ndarray, weight: float, t0: float, t1: float, cost_of_transport: float) -> dict:
+                  x: np.ndarray, weight: float, t0: float, t1: float, cost_of_transport: float,
+                  fz_peak: np.ndarray | None = None) -> dict:
     """The table's measures of one recorded rollout over [t0, t1] s.
 
-    t (n,) s; fz (n, 2) N vertical GRF per leg; knee_flex_deg (n, 2); trunk_deg (n,); x (n,) m pelvis.
+    t (n,) s; fz (n, 2) N vertical GRF per leg; knee_flex_deg (n, 2); trunk_deg (n,); x (n,) m pelvis;
+    fz_peak (n, 2) N, if recorded, the largest vertical GRF over the steps up to each sample (the vGRF
+    peak is then read from it, else from the samples).
     Stance = fz > 20 N (as the human data) for at least MIN_STANCE. Step length = distance / steps;
     contact and flight per step; vGRF peak (the largest sample) and its timing per stance; knee peaks
     per stance / per swing.
@@ -102,9 +105,9 @@ def gait_measures(t: np.ndarray, fz: np.ndarray, knee_flex_deg: np.ndarray, trun
             b = later[0]
             tds.append(t[a])
             contact.append(t[b] - t[a])
-            seg = np.asarray(fz[a:b, leg], np.float64)
+            seg = np.asarray(fz[a:b, leg] if fz_peak is None else fz_peak[a:b + 1, leg], np.float64)
             peaks.append(seg.max() / weight)
-            peak_pct.append(100.0 * int(np.argmax(seg)) / max(b - a, 1))
+            peak_pct.append(100.0 * min(int(np.argmax(seg)), b - a) / max(b - a, 1))
             k_st.append(float(np.max(knee_flex_deg[a:b, leg])))
             nxt = up[up > b]
             if len(nxt) and t[nxt[0]] <= t1:

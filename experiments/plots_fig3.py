@@ -58,6 +58,9 @@ def fig3(d: dict, progress: Progress = _say):
             st = np.nanmean(g["stance_pct"]) if np.isfinite(g["stance_pct"]).any() else None
             if st is not None:
                 ax.axvline(st, color=c, ls=":", lw=1)
+            if key == "grf" and "grf_peak_bw" in g:  # the largest force over every step: the spike samples miss
+                ax.plot(g["grf_peak_pct"], g["grf_peak_bw"], ls="none", marker="x", ms=4, mew=0.8, color=c,
+                        gid=f"{lab}:grf_peak")
             lim = f"lim_{key[4:]}" if key.startswith("tau_") else None
             if lim in g and np.abs(g[lim]).max() > 0.0:  # the passive joint stop's share of the torque
                 ax.plot(g["pct"], g[lim].mean(axis=0), color=c, lw=1.0, ls="--", gid=f"{lab}:{lim}")
@@ -71,9 +74,9 @@ def fig3(d: dict, progress: Progress = _say):
         if row == 1:
             ax.set_xlabel("gait cycle (%)")
     axs[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle("Running kinematics and dynamics over the gait cycle (right leg, touch-down to touch-down; "
-                 "mean ± sd, dotted: toe-off, dashed: joint-stop torque; grey: human, Hamner & Delp 2013)",
-                 fontsize=10)
+    fig.suptitle("Running kinematics and dynamics over the gait cycle (right leg, touch-down to touch-down)\n"
+                 "mean ± sd; dotted: toe-off; dashed: joint-stop torque; x: each cycle's vGRF peak over every step; "
+                 "grey: human, Hamner & Delp 2013", fontsize=10)
     fig.fig3_data = cycles
     return fig
 
@@ -101,7 +104,8 @@ def _human_fig3(axs, cycles: dict, body_mass: float) -> None:
 
 def fig3_measures(d: dict) -> str | None:
     """The gait-measure table of Fig. 3's rollouts beside the human values (markdown), None if no rollout
-    has a complete cycle. Measured over each rollout's v_avg window (its last segment)."""
+    has a complete cycle. Measured over each rollout's last v_avg window, and says how the vGRF peak was
+    read (every step, or the samples of an older recording)."""
     mass = float(results.meta_of(d).get("body_mass", 80.0))
     rows = []
     for r, lab in enumerate(map(str, d["label"])):
@@ -113,9 +117,16 @@ def fig3_measures(d: dict) -> str | None:
             t1 = min(t1, float(t[done][0]))
         phi = np.rad2deg(np.asarray(d["phi"][r], np.float64))
         cot = float(np.atleast_1d(d["meas_cost_of_transport"][r])[0]) if "meas_cost_of_transport" in d else np.nan
+        peak = np.asarray(d["grf_peak"][r], np.float64) if "grf_peak" in d else None
         m = human.gait_measures(t, np.asarray(d["grf"][r][:, :, 1], np.float64), 180.0 - phi[:, :, 1],
                                 np.rad2deg(np.asarray(d["qpos"][r][:, 2], np.float64)),
-                                np.asarray(d["qpos"][r][:, 0], np.float64), mass * G, t0, t1, cot)
+                                np.asarray(d["qpos"][r][:, 0], np.float64), mass * G, t0, t1, cot, peak)
         if np.isfinite(m["speed"]):
             rows.append((lab, m))
-    return human.table(rows) if rows else None
+    if not rows:
+        return None
+    stride = results.meta_of(d).get("stride", "N")
+    how = ("the largest vertical force over every simulation step of a stance (`grf_peak`)" if "grf_peak" in d
+           else f"the largest recorded sample of a stance (every {stride}th step; this recording has no "
+                "`grf_peak`, so an impact spike narrower than the sample interval is under-read: record again)")
+    return human.table(rows) + f"\n\nvGRF peak: {how}, averaged over the stances of both legs."

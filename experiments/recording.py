@@ -16,10 +16,11 @@ import numpy as np
 
 from experiments import pinning, results
 
-TRAJ_VERSION = 2  # 2: tau_lim (joint-stop torques), the applied ground force
+TRAJ_VERSION = 3  # 2: tau_lim (joint-stop torques), the applied ground force; 3: grf_peak
+FRESH_VERSIONS = (2, 3)  # a version-2 recording lacks only grf_peak: Fig. 3's table then reads the samples
 DEFAULT_STRIDE = 10  # record every 10th step: 200 Hz at dt = 0.5 ms
 FIG3_SPEEDS = (2.4, 3.2, 3.9)  # m/s: the speeds of paper Fig. 3, the default rollouts of a sweep
-TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "tau_lim", "grf", "stim", "act", "f_mtu", "vx", "v_step",
+TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "tau_lim", "grf", "grf_peak", "stim", "act", "f_mtu", "vx", "v_step",
                "v_tgt", "phase", "done")
 KCURVE_SPEEDS = tuple(round(2.0 + 0.1 * k, 6) for k in range(26))  # m/s, 2.0 ... 4.5 (the w_sweep range)
 KCURVE_T_SIM, KCURVE_SETTLE = 10.0, 4.0  # s: as the w searches (v_avg over [4, 10] s)
@@ -184,7 +185,7 @@ def trajectory_for(res: Path, record: bool | None = None, t_sim: float | None = 
     if record is not True and path.is_file():
         d = results.load_trajectory(path)
         stored = results.meta_of(d).get("source_hash")
-        fresh = (stored is None or stored == source_hash(res)) and results.meta_of(d).get("version") == TRAJ_VERSION
+        fresh = (stored is None or stored == source_hash(res)) and results.meta_of(d).get("version") in FRESH_VERSIONS
         wanted_t = t_sim is None or abs(float(results.meta_of(d).get("t_sim", -1)) - t_sim) < 1e-9
         if (fresh and wanted_t) or record is False:
             if not fresh:

@@ -64,7 +64,7 @@ def synthetic_trajectory(v_seg=(3.0,), seg_start=(0.0,), t_end=4.2, labels=("v3.
     rep = lambda a: np.repeat(a[None], R, axis=0).astype(np.float32)
     v_step = rep(3.0 + 0.1 * np.sin(t)) + 0.05 * np.arange(R)[:, None]
     d = {"t": rep(t), "qpos": rep(qpos), "qvel": rep(np.zeros((n, 9))), "phi": rep(phi), "tau": rep(tau), "tau_lim": rep(np.zeros_like(tau)),
-         "grf": rep(grf), "stim": rep(np.zeros((n, 2, 9))), "act": rep(np.zeros((n, 2, 9))),
+         "grf": rep(grf), "grf_peak": rep(grf[:, :, 1]), "stim": rep(np.zeros((n, 2, 9))), "act": rep(np.zeros((n, 2, 9))),
          "f_mtu": rep(np.zeros((n, 2, 9))), "vx": rep(3.0 + 0.3 * np.sin(2 * np.pi * t / PERIOD)),
          "v_step": v_step, "v_tgt": rep(v_tgt), "phase": np.zeros((R, n, 2), np.int32),
          "done": np.zeros((R, n), bool), "label": np.array(labels), "search": np.zeros(R, np.int32),
@@ -122,6 +122,9 @@ def test_fig3_plots_cycle_mean_of_trajectory_in_paper_sign_convention():
     np.testing.assert_allclose(grf, _fn(p) / (MASS * 9.81), atol=0.02)  # body weights
     np.testing.assert_allclose(np.nanmean(g["stance_pct"]), 100 * STANCE, atol=0.2)
     np.testing.assert_allclose(g["speed"], 3.0, atol=1e-6)
+    x = lines["v3.00:grf_peak"]  # each cycle's peak over every step (here = the samples): the hump's top
+    np.testing.assert_allclose(x.get_ydata(), 2.5, rtol=1e-3)
+    np.testing.assert_allclose(x.get_xdata(), 50 * STANCE, atol=DT_S / PERIOD * 100)
 
 
 def test_fig3_draws_the_window_its_measure_table_measures_the_last_of_a_schedule():
@@ -159,6 +162,14 @@ def test_gait_measures_count_stances_of_both_legs_and_not_a_swing_foot_grazing_t
     np.testing.assert_allclose(m["step_length"], 3.0 * T / 2.0, rtol=1e-3)
     np.testing.assert_allclose(m["vgrf_peak"], 2.5, rtol=1e-3)  # the sine hump's top, not the graze's 30 N
     np.testing.assert_allclose(m["vgrf_peak_pct"], 50.0, atol=1.0)
+    peak = fz.copy()  # a spike of 5 BW between two samples, in every stance: read where it is recorded
+    for leg, shift in ((0, 0.0), (1, 0.5)):
+        ph = ((t - TD0) / T + shift) % 1.0
+        peak[(ph > 0.1 * STANCE) & (ph < 0.1 * STANCE + 2.5 * dt / T), leg] = 5.0 * W
+    m2 = human.gait_measures(t, fz, np.zeros_like(fz), np.zeros(t.size), 3.0 * t, W, 1.0, 4.2, 4.0, peak)
+    np.testing.assert_allclose(m2["vgrf_peak"], 5.0, rtol=1e-6)
+    np.testing.assert_allclose(m2["vgrf_peak_pct"], 10.0, atol=1.0)
+    assert m2["contact_time"] == m["contact_time"]
 
 
 def test_fig3_skips_rollout_without_complete_cycle_with_message():
@@ -264,10 +275,15 @@ def test_record_result_stores_trajectory_of_replayed_best(tmp_path):
     resolved = json.loads((res / "config.resolved.json").read_text())
     (res / "config.resolved.json").write_text(json.dumps({**resolved, "start_speed": 2.8}))
     msgs = []
-    d = recording.record_result(res, t_sim=0.05, stride=10, progress=msgs.append)
+    d = recording.record_result(res, t_sim=0.3, stride=10, progress=msgs.append)
     e = results.load_trajectory(res / results.TRAJ_FILE)
-    assert list(e["label"]) == ["v3.00"] and e["qpos"].shape == (1, 10, 9) and e["grf"].shape == (1, 10, 2, 2)
-    np.testing.assert_allclose(e["t"][0], 5e-3 * np.arange(1, 11), rtol=1e-5)  # every 10th step of 0.5 ms
+    assert list(e["label"]) == ["v3.00"] and e["qpos"].shape == (1, 60, 9) and e["grf"].shape == (1, 60, 2, 2)
+    np.testing.assert_allclose(e["t"][0], 5e-3 * np.arange(1, 61), rtol=1e-5)  # every 10th step of 0.5 ms
+    # grf_peak: the largest normal force of each foot over the 10 steps up to a sample, the sample's own
+    # step among them; a touch-down's rise between two samples shows in it before it shows in the samples
+    fn, peak = e["grf"][0, :, :, 1], e["grf_peak"][0]
+    assert peak.shape == (60, 2) and np.all(peak >= fn) and peak.max() > 0.0
+    assert np.any(peak > fn + 1.0)
     assert e["meta"]["source_hash"] == recording.source_hash(res) and e["meta"]["stride"] == 10
     np.testing.assert_array_equal(e["qpos"], d["qpos"])
     assert np.all(np.isfinite(e["qpos"])) and np.all(e["v_tgt"] == np.float32(3.0))
