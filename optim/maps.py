@@ -167,6 +167,27 @@ class KPolicy:
         return jnp.stack([w_ref - slope * self.v_ref, slope], axis=-1)
 
 
+def k_through(policy: KPolicy, v: Sequence[float], v_cmd: Sequence[float]) -> KPolicy:
+    """The linear policy v -> policy.w(a + b v) whose commands a + b v[i] = v_cmd[i] (two speeds, m/s).
+
+    K stays of the paper's form (Eq. 1, linear in v_tgt): e.g. a K that runs slow at its fast end, run at
+    the commands its speed map f wants at 2.4 and 3.9 m/s (`optim.speedmap`). ValueError if a unit
+    position at v_ref leaves [0, 1] (fold would reflect it) or the speeds coincide.
+    """
+    (v0, v1), (c0, c1) = (float(x) for x in v), (float(x) for x in v_cmd)
+    if v1 == v0:
+        raise ValueError(f"k_through needs two different speeds, got {v0} and {v1}")
+    b = (c1 - c0) / (v1 - v0)
+    a = c0 - b * v0
+    K = np.asarray(policy.K, np.float64)
+    ref = float(policy.v_ref)
+    u_ref = np.asarray(fold(jnp.asarray(K[:, 0]))) + K[:, 1] * (a + (b - 1.0) * ref)
+    if np.any(u_ref < 0.0) or np.any(u_ref > 1.0):
+        raise ValueError(f"k_through: unit positions at v_ref leave [0, 1] for entries {np.flatnonzero((u_ref < 0) | (u_ref > 1)).tolist()}")
+    return KPolicy(space=policy.space, K=jnp.asarray(np.stack([u_ref, b * K[:, 1]], -1), jnp.float32),
+                   v_ref=policy.v_ref)
+
+
 def k_from_w(space: WSpace, v_tgt: Sequence[float], ws, v_ref: float) -> KPolicy:
     """K fitted by least squares to per-speed results (v_tgt[j], ws[j] (n,)), in unit coordinates.
 

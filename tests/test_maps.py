@@ -98,6 +98,21 @@ def test_k_policy_is_log_linear_for_log_entries_and_saturates_at_bounds(ws):
     assert float(pol.w(jnp.asarray(2.0))[0]) == pytest.approx(-1.0)  # u = -1.5 clipped to lo
 
 
+def test_k_through_runs_the_policy_at_the_wanted_commands_and_stays_linear(ws):
+    K = jnp.asarray([[0.4, 0.1], [0.5, -0.05], [0.5, 0.08], [0.6, 0.0], [0.3, 0.02]], jnp.float32)
+    pol = maps.KPolicy(space=ws, K=K, v_ref=jnp.asarray(3.15))
+    new = maps.k_through(pol, (2.4, 3.9), (2.44, 4.164))  # the commands a speed map f asks for
+    for v, cmd in ((2.4, 2.44), (3.9, 4.164), (3.0, 2.44 + (3.0 - 2.4) * (4.164 - 2.44) / 1.5)):
+        np.testing.assert_allclose(np.asarray(new.w(jnp.asarray(v))), np.asarray(pol.w(jnp.asarray(cmd))), rtol=1e-5)
+    assert new.K.shape == K.shape and float(new.v_ref) == pytest.approx(3.15)
+    same = maps.k_through(pol, (2.4, 3.9), (2.4, 3.9))  # the identity leaves K as it is
+    np.testing.assert_allclose(np.asarray(same.K), np.asarray(K), atol=1e-7)
+    with pytest.raises(ValueError, match="leave"):
+        maps.k_through(pol, (2.4, 3.9), (12.4, 13.9))  # entry 0 pushed past its upper bound at v_ref
+    with pytest.raises(ValueError, match="two different speeds"):
+        maps.k_through(pol, (3.0, 3.0), (3.0, 3.1))
+
+
 def test_k_least_squares_recovers_a_linear_speed_trend(ws):
     vs = [2.4, 2.8, 3.2, 3.6, 3.9]
     a, b = np.array([0.3, 0.6, 0.4, 0.5, 0.2]), np.array([0.05, -0.1, 0.08, 0.0, 0.12])
