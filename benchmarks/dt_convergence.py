@@ -30,6 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from envs import rollout, scenario, step as st  # noqa: E402
+from experiments.human import MIN_STANCE  # noqa: E402  (a graze is not a stance, as Fig. 3's table)
 from neuromech import wparams  # noqa: E402
 from optim import costs  # noqa: E402
 
@@ -39,7 +40,6 @@ KEYS = ("v_avg", "step_len", "step_freq", "contact_ms", "vgrf_peak_bw", "vgrf_pe
         "c_e", "J")
 
 
-MIN_STANCE = 0.02  # s: a swing foot that grazes the ground for a sample or two (~0 BW) is not a stance
 
 
 def _stances(fz_leg: np.ndarray, dt: float, t0: float):

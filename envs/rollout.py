@@ -134,22 +134,16 @@ class Trajectory:
     done: jnp.ndarray  # (n,) bool
 
 
-def _foot_grf(ec: step_mod.EnvConsts, sc: Scenario, s: step_mod.EnvState):
-    """(2, 2) N ground force [F_t, F_n] of each foot in state s: the one `envs.physics.sense` reports
-    (what the step applies), read here and nowhere else; and the sensed data it came with."""
-    sd, _ = physics.sense(ec.phys, s.phys, sc.terrain)
-    return jnp.sum(sd.grf, axis=1), sd
-
-
 def _sample(ec: step_mod.EnvConsts, sc: Scenario, s: step_mod.EnvState, grf_peak: jnp.ndarray) -> Trajectory:
-    """The recorded signals of state s; grf_peak (2,) N from the steps since the last sample."""
+    """The recorded signals of state s; grf_peak (2,) N from the steps since the last sample. The ground
+    force is the one `envs.physics.sense` reports for the state (what the step applied)."""
     ps = s.phys
-    grf, sd = _foot_grf(ec, sc, s)
+    sd, _ = physics.sense(ec.phys, ps, sc.terrain)
     stim = jnp.reshape(delay.read(s.ring_eff, s.t - 1, ec.eff_steps), (2, 9))
     tau = muscles.joint_torques(ec.phys.mtu, sd.phi, sd.mus_out.f_mtu)
     t = s.t.astype(ps.qpos.dtype) * ec.dt
     return Trajectory(t=t, qpos=ps.qpos, qvel=ps.qvel, phi=sd.phi, tau=tau, tau_lim=ps.tau_lim,
-                      grf=grf, grf_peak=grf_peak,
+                      grf=jnp.sum(sd.grf, axis=1), grf_peak=grf_peak,
                       stim=stim, act=ps.mus.act, f_mtu=sd.mus_out.f_mtu, vx=ps.qvel[0], v_step=s.meas.v_step,
                       v_tgt=target_speed(sc, t), phase=s.phase, done=s.done)
 
@@ -165,7 +159,8 @@ def record(ec: step_mod.EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, sc: Scenario
     def one(c, _):  # an impact spike lasts a few steps: a sample every `stride` steps can miss it
         s, peak = c
         s = step_mod.step(ec, w, dc, sc, s)
-        return (s, jnp.maximum(peak, _foot_grf(ec, sc, s)[0][:, 1])), None
+        # the applied force the step stored (what `physics.sense` reports), so no extra sensing per step
+        return (s, jnp.maximum(peak, jnp.sum(s.phys.grf[..., 1], axis=-1))), None
 
     def chunk(s, _):
         (s, peak), _ = jax.lax.scan(one, (s, jnp.zeros(2, s.phys.qpos.dtype)), None, length=stride)
