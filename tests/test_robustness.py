@@ -22,7 +22,7 @@ def test_push_configs_validate_and_their_push_reaches_the_scenario():
     from envs import scenario
     for name, f in (("push_acc", 80.0), ("push_dec", -80.0)):
         cfg = config.load(name)
-        assert cfg.search == "K" and cfg.generations == 0 and cfg.init.K.endswith("results/K_search_f32/best_K.json")
+        assert cfg.search == "K" and cfg.generations == 0 and cfg.init.K.endswith("results/K_search_f32c/best_K.json")
         specs, = cfg.scenario_specs()  # the K search's three courses, each with the same push
         assert [s.label for s in specs] == [f"{name[5:]}_seed{k}" for k in range(3)]
         for spec in specs:
