@@ -26,24 +26,25 @@ fi
 # SEARCH is one config (run for W_MIN minutes) or a chain "name:minutes name:minutes ...", run in order
 # in this one command (a later search may start from an earlier one's result, e.g. dc_table from the
 # K_search just continued); each comes back as $OUT/<name>.tgz with its log inside, packed as soon as it
-# stops. An item is name:minutes[:population]; items joined by "+" run at the same time on the one GPU
+# stops. An item is name:minutes[:population[:out]] (out: results/<out> instead of results/<name>); items joined by "+" run at the same time on the one GPU
 # (a K or dc search's batch of a few hundred rollouts leaves most of an H100 idle), and the next stage
 # starts when all of them have stopped. --max-minutes stops a search checkpointed; the outer timeout is a
 # backstop (compile + one generation). Minutes must be integers.
 run_search() {
-  local S=$1 MIN=$2 P=${3:-$POP} D=results/${OUTNAME:-$1} L=logs/${OUTNAME:-$1}.log  # logs/ is git-ignored
+  local S=$1 MIN=$2 P=${3:-$POP} O=${4:-${OUTNAME:-$1}}
+  local D=results/$O L=logs/$O.log  # logs/ is git-ignored
   mkdir -p logs
   timeout $(( MIN * 60 + 80 )) python3 -m experiments.cli run "$S" --out "$D" ${RESUME:+--resume} \
     ${OVERWRITE:+--overwrite} ${P:+--population $P} --max-minutes "$MIN" 2>&1 \
     | grep -v "Failed to import warp" > "$L"
   echo "$S rc=${PIPESTATUS[0]}"; tail -n 15 "$L"
-  tar czf "$OUT/$S.tgz" "$D" "$L" 2>/dev/null
+  tar czf "$OUT/$O.tgz" "$D" "$L" 2>/dev/null
 }
 if [ "$W_MIN" != 0 ]; then
   for stage_items in ${SEARCH:-w_sweep}; do
     for item in ${stage_items//+/ }; do
-      IFS=: read -r name min pop <<< "$item"
-      run_search "$name" "${min:-$W_MIN}" "$pop" &
+      IFS=: read -r name min pop out <<< "$item"
+      run_search "$name" "${min:-$W_MIN}" "$pop" "$out" &
     done
     wait
   done
