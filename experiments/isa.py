@@ -41,6 +41,8 @@ def run_isas(args, isas: Sequence[str], out: Path) -> list[Path]:
     """The same robustness command once per ISA in a child process (XLA:CPU picks its vector ISA at
     start-up, so it cannot change inside one process); their reports merged into robustness_isa.*."""
     reports = {}
+    # --change: the speed-change report (on speed = Eq. (3a) success), robustness_change_isa.*
+    stem = "robustness_change" if getattr(args, "change", False) else "robustness"
     for isa in isas:
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [sys.executable, "-m", "experiments.cli", "robustness", str(args.result), "--out", tmp,
@@ -53,14 +55,16 @@ def run_isas(args, isas: Sequence[str], out: Path) -> list[Path]:
                     cmd += [flag, str(val)]
             if args.no_dc:
                 cmd.append("--no-dc")
+            if getattr(args, "change", False):
+                cmd.append("--change")
             env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_max_isa={isa}".strip()}
             _say(f"[robustness] {isa}: {' '.join(cmd[1:])}")
             subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
-            reports[isa] = json.loads((Path(tmp) / "robustness.json").read_text())
+            reports[isa] = json.loads((Path(tmp) / f"{stem}.json").read_text())
     rows = isa_rows(reports)
-    checkpoint.write_json(out / "robustness_isa.json", {"isas": list(isas), "rows": rows})
-    checkpoint.write_atomic(out / "robustness_isa.md", isa_markdown(rows) + "\n")
+    checkpoint.write_json(out / f"{stem}_isa.json", {"isas": list(isas), "rows": rows})
+    checkpoint.write_atomic(out / f"{stem}_isa.md", isa_markdown(rows) + "\n")
     print(isa_markdown(rows))
-    return [out / "robustness_isa.json", out / "robustness_isa.md"]
+    return [out / f"{stem}_isa.json", out / f"{stem}_isa.md"]
 
 

@@ -99,10 +99,17 @@ def cmd_robustness(args) -> int:
         files = isa.run_isas(args, args.isas, out)
         _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
         return 0
+    names = [c.strip() for c in args.conditions.split(",")]
+    if args.change:
+        from experiments import robustness_change as rc
+        report, files = rc.run_change(args.result, seeds=args.seeds, condition_names=names, out=args.out, log=_say)
+        print(rc.markdown(report))
+        _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
+        return 0
     sm = False if args.speedmap == "none" else args.speedmap
     report, files = run_result(args.result, speeds=args.speeds, seeds=args.seeds, t_sim=args.t_sim,
                                settle=args.settle,
-                               condition_names=[c.strip() for c in args.conditions.split(",")], speedmap=sm,
+                               condition_names=names, speedmap=sm,
                                dc=args.dc, use_dc=not args.no_dc, out=args.out, log=_say)
     print(markdown(report))
     _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
@@ -167,6 +174,9 @@ def add_commands(sub) -> None:
     r.add_argument("--dc", help="a best_dc.json to add to a K result")
     r.add_argument("--no-dc", action="store_true", help="leave a dc result's Δc out")
     r.add_argument("--out", help="output folder (default: the result folder)")
+    r.add_argument("--change", action="store_true",
+                   help="a K, dc or push result on its own speed-change schedules instead of constant speeds "
+                        "(writes robustness_change.json/.md; --speeds, --t-sim, --settle, --speedmap, --dc do not apply)")
     r.add_argument("--isas", type=lambda t: [x.strip() for x in t.split(",") if x.strip()],
                    help="run the conditions once per XLA:CPU ISA in child processes, e.g. SSE4_2,AVX,AVX2 "
                         "(writes robustness_isa.json/.md)")

@@ -251,3 +251,75 @@ def test_a_bad_refinement_is_refused_before_the_calibration_runs(monkeypatch, ca
                                     "--hold-speeds", "3.0,3.0"])
     with pytest.raises(config.ConfigError, match="distinct"):
         args.func(args)
+
+
+# ---------------------------------------------------------------- speed changes on their own schedules
+def change_stand_in(seen: list):
+    """Stand-in `Evaluate`: v_avg = v_tgt exactly on flat ground, member 0 of each rough schedule 0.06 m/s
+    fast (running, not within v_tol); the new target reached 1.5 s after the switch (3 s at dt / 2);
+    under sensor noise every even column falls."""
+    def evaluate(ec, w, dc, scen, s0, n_steps):
+        P, C = w.shape[0], scen.v_tgt.shape[0]
+        seen.append((C, n_steps))
+        c = jnp.arange(C)
+        E = C // 2  # one K search, two schedules
+        rough = jnp.any(scen.terrain != 0.0, axis=-1)
+        off = jnp.where(rough & (c % E == 0), 0.06, 0.0)[:, None]
+        late = jnp.where(n_steps > 60000, 3.0, 1.5)
+        fell = (scen.sensor_noise > 0) & (c % 2 == 0)
+        z = jnp.zeros((P, C))
+        bc = lambda x: jnp.broadcast_to(x, (P,) + x.shape)
+        return FakeMeasures(fallen=bc(fell), x_fall=z + 20.0, t_ds=z, v_avg=bc(scen.v_tgt + off),
+                            cost_of_transport=z + 3.0, d_steady=z + 0.1,
+                            t_reach=bc(scen.seg_start + jnp.where(jnp.arange(2) == 1, late, 0.0)),
+                            n_steps=jnp.full((P, C), 30, jnp.int32))
+    return evaluate
+
+
+def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp_path):
+    from experiments import robustness_change as rc
+    res = tmp_path / "K1"
+    res.mkdir()
+    for f in ("config.resolved.json", "best_K.json"):
+        (res / f).write_text((ROOT / "results" / "K_search_f32c" / f).read_text())
+    cfg = config.validate(json.loads((res / "config.resolved.json").read_text()), "<t>")
+    assert cfg.search == "K" and [s.label for s in cfg.schedule] == ["acc", "dec"]
+    # the condition's courses replace the search's: unseen seeds, their height bound, dt
+    un, un3, fl, hd, hdr, nz = robustness.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds=[1000, 1001, 1002])
+    specs, = rc.condition_config(cfg, un3).scenario_specs()
+    assert [s.label for s in specs] == [f"{lab}_m{e}" for lab in ("acc", "dec") for e in range(3)]
+    assert [s.rough_seed for s in specs] == [1000, 1001, 1002] * 2 and {s.rough_amp for s in specs} == {0.03}
+    assert [s.v_tgt for s in specs[::3]] == [(2.4, 3.9), (3.9, 2.4)]
+    flat, = rc.condition_config(cfg, fl).scenario_specs()
+    assert [(s.label, s.rough_seed) for s in flat] == [("acc_m0", None), ("dec_m0", None)]
+    assert rc.condition_config(cfg, hd).n_steps == 2 * cfg.n_steps
+    seen = []
+    report, files = rc.run_change(res, seeds=[1000, 1001, 1002], out=tmp_path / "out", evaluate=change_stand_in(seen))
+    assert [c for c, _ in seen] == [6, 6, 2, 2, 6, 6]  # 2 schedules x 3 courses, or x 1 on flat ground
+    by = {c["name"]: c for c in report["conditions"]}
+    acc, dec = by["flat"]["per_schedule"]
+    assert (acc["schedule"], acc["n_runs"], acc["n_success"], dec["n_success"]) == ("acc", 1, 1, 1)
+    assert acc["a_mean"] == pytest.approx(1.5 / 1.5) and dec["a_mean"] == pytest.approx(-1.5 / 1.5)
+    assert by["half_dt"]["per_schedule"][0]["a_mean"] == pytest.approx(0.5)  # reached 3 s after the switch
+    acc, dec = by["unseen_rough"]["per_schedule"]
+    assert (acc["n_runs"], acc["n_running"], acc["n_success"]) == (3, 3, 2)  # member 0: 0.06 m/s off
+    assert by["unseen_rough"]["frac_on_speed"] == pytest.approx(4 / 6) and by["unseen_rough"]["frac_running"] == 1.0
+    assert by["noisy_rough"]["frac_running"] == pytest.approx(3 / 6)  # columns 0, 2, 4 fall
+    assert by["noisy_rough"]["per_schedule"][0]["branches"]["fall"] == 2
+    assert files == [tmp_path / "out" / "robustness_change.json", tmp_path / "out" / "robustness_change.md"]
+    md = files[1].read_text()
+    assert "## flat" in md and "| 0 | acc | 1/1 | 1/1 | +1.00 (+1.00 … +1.00) |" in md
+    with pytest.raises(ValueError, match=r"seeds \[2\] were used by the search"):
+        rc.run_change(res, seeds=[2, 1000], out=tmp_path / "out", evaluate=change_stand_in([]))
+
+
+def test_summary_of_a_speed_change_groups_members_and_keeps_accelerations_of_successes_only():
+    from experiments import robustness_change as rc
+    S, R, F = costs.STEADY, costs.SUCCESS, costs.FALL
+    labels = ["C3_dec_m0", "C3_dec_m1", "C3_dec_m2"]
+    rows = rc.summarise_change(labels, v_tgt=[[3.9, 2.4]] * 3, seg_start=[[0.0, 12.0]] * 3, branch=[R, S, F],
+                               v_avg=[[3.9, 2.4], [3.9, 2.6], [3.9, 0.0]], t_reach=[[0.0, 15.0], [0.0, 14.0], [0.0, 20.0]])
+    (r,) = rows
+    assert (r["schedule"], r["n_runs"], r["n_running"], r["n_success"]) == ("C3_dec", 3, 2, 1)
+    assert r["a_mean"] == r["a_min"] == r["a_max"] == pytest.approx(-1.5 / 3.0)
+    assert r["branches"] == {"success": 1, "steady": 1, "double_stance": 0, "non_steady": 0, "fall": 1}
