@@ -39,6 +39,8 @@ K_SPEEDS = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)  # m/s, default commanded speeds of a 
 T_SIM = 10.0  # s, each robustness rollout (the w searches' length)
 SETTLE = 4.0  # s, v_avg over [4, 10] s
 CONDITIONS = ("unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough", "noisy_rough")
+SWITCH_JITTER = 0.4  # s, the switch_phase conditions (speed changes only): about one stride at 2.4 m/s
+CHANGE_ONLY = ("switch_phase", "half_dt_switch_phase")
 NOISE = 0.01  # the noisy_rough condition's sensor noise (units of neuromech.sensors.noise_scale)
 
 
@@ -58,6 +60,7 @@ class Condition:
     start_speed: float | str | None = None  # Config.start_speed (None: 3.0 m/s); run_result: the result's
     rough_amp: float = 0.02  # m, height bound of the rough courses
     sensor_noise: float = 0.0  # std of the white sensor noise (units of neuromech.sensors.noise_scale)
+    switch_jitter_s: float = 0.0  # s, speed changes only: each run's target switches moved by up to this
 
     @property
     def n_steps(self) -> int:
@@ -65,7 +68,7 @@ class Condition:
 
     @property
     def n_runs(self) -> int:
-        return len(self.seeds) if self.terrain == "rough" else 1
+        return len(self.seeds) if self.terrain == "rough" or self.switch_jitter_s > 0 else 1
 
     def halved(self, name: str = "half_dt") -> "Condition":
         """The same condition with dt halved (n_steps doubled)."""
@@ -91,9 +94,12 @@ def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = S
             "flat": flat, "half_dt": flat.halved(), "half_dt_rough": rough.halved("half_dt_rough"),
             "noisy_rough": dataclasses.replace(rough, name="noisy_rough", sensor_noise=NOISE,
                                                label=f"rough +-2 cm, unseen seeds {lo}..{hi}, sensor noise {NOISE:g}")}
+    phase = dataclasses.replace(flat, name="switch_phase", seeds=s, switch_jitter_s=SWITCH_JITTER,
+                                label=f"flat ground, switches moved by up to +-{SWITCH_JITTER:g} s ({len(s)} runs)")
+    allc |= {"switch_phase": phase, "half_dt_switch_phase": phase.halved("half_dt_switch_phase")}
     bad = [n for n in names if n not in allc]
     if bad:
-        raise ValueError(f"unknown conditions {bad}; allowed: {', '.join(CONDITIONS)}")
+        raise ValueError(f"unknown conditions {bad}; allowed: {', '.join(CONDITIONS + CHANGE_ONLY)}")
     return tuple(allc[n] for n in names)
 
 
@@ -180,6 +186,9 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
                                         getattr(cfg, "backend", None), cfg.start_speed)
     used = set(cfg.terrain.seeds) if cfg.terrain.kind == "rough" else set()
     for c in conditions:
+        if c.switch_jitter_s > 0:
+            raise ValueError(f"{c.name}: moves target switches, which constant-speed runs do not have "
+                             "(neuromech robustness --change)")
         if c.terrain == "rough" and used & set(c.seeds):
             raise ValueError(f"{c.name}: seeds {sorted(used & set(c.seeds))} were used by the search of {fp.source} "
                              "(its config's terrain.seeds); robustness needs seeds never searched on")

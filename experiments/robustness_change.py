@@ -4,7 +4,9 @@
 Fig. 6 result is a claim about a speed change, so this re-runs its stored best on its own schedules
 (the Eq. (3) rollouts it was searched or evaluated on: acc 2.4 -> 3.9 m/s, dec 3.9 -> 2.4 m/s, a
 pushed acceleration, the Fig. 6 track) under the same test conditions (`robustness.default_conditions`:
-unseen +-2 / +-3 cm courses, flat, dt / 2, dt / 2 on the courses, sensor noise), with the rollout length
+unseen +-2 / +-3 cm courses, flat, dt / 2, dt / 2 on the courses, sensor noise), and two of its own:
+switch_phase, flat ground with each run's target switches (and pushes) moved by up to +-0.4 s, about a
+stride, so that the command changes at other phases of the gait, and the same at dt / 2. The rollout length
 and v_avg windows of the result's config. Each condition replaces the config's courses by an ensemble
 (`experiments.ensemble.Robust`: the unseen seeds, their height bound, the noise; flat ground: one
 member of roughness 0), so all its rollouts are one batched evaluation (`optim.search.evaluate_point`).
@@ -26,7 +28,7 @@ import numpy as np
 
 from experiments import robustness
 
-CHANGE_CONDITIONS = robustness.CONDITIONS
+CHANGE_CONDITIONS = robustness.CONDITIONS + robustness.CHANGE_ONLY
 FILE = "robustness_change"  # RESULT/robustness_change.json, .md
 
 
@@ -37,8 +39,9 @@ def condition_config(cfg, cond: robustness.Condition):
     d = cfg.model_dump()
     rough = cond.terrain == "rough"
     d["terrain"] = {**d["terrain"], "kind": "flat", "seeds": [0]}
-    d["robust"] = {"seeds": list(cond.seeds) if rough else [0], "roughness": cond.rough_amp if rough else 0.0,
-                   "sensor_noise": cond.sensor_noise}
+    many = rough or cond.switch_jitter_s > 0  # one run per seed (flat: the seeds only index the runs)
+    d["robust"] = {"seeds": list(cond.seeds) if many else [0], "roughness": cond.rough_amp if rough else 0.0,
+                   "sensor_noise": cond.sensor_noise, "switch_jitter_s": cond.switch_jitter_s}
     d["dt"] = cond.dt
     return config_mod.validate(d, f"{cfg.name}: robustness condition {cond.name}")
 

@@ -90,6 +90,9 @@ def _say(msg: str) -> None:
 
 
 def cmd_robustness(args) -> int:
+    if args.conditions is None:
+        from experiments.robustness import CHANGE_ONLY
+        args.conditions = ",".join(CONDITIONS + (CHANGE_ONLY if args.change else ()))
     if args.isas:
         from experiments import isa
         bad = [i for i in args.isas if i not in isa.ISAS]
@@ -167,7 +170,8 @@ def add_commands(sub) -> None:
     r.add_argument("--speeds", type=_floats, help="commanded speeds, '2.4,3.0' or '2.4:3.9:0.3' (default: w: its v_tgt; "
                                     "K, dc: 2.4:3.9:0.3)")
     r.add_argument("--seeds", type=_ints, default="1000-1009", help="unseen terrain seeds, '1000-1009' or '1000,1005'")
-    r.add_argument("--conditions", default=",".join(CONDITIONS), help=f"subset of {','.join(CONDITIONS)}")
+    r.add_argument("--conditions", help=f"subset of {','.join(CONDITIONS)} (default: all), with --change also "
+                                        "switch_phase,half_dt_switch_phase")
     r.add_argument("--t-sim", type=_positive(float), default=T_SIM, help=f"rollout length, s (default {T_SIM:g})")
     r.add_argument("--settle", type=float, default=SETTLE, help=f"v_avg window start, s (default {SETTLE:g})")
     r.add_argument("--speedmap", help="a speed map JSON, or 'none' (default: RESULT/speedmap.json if present)")

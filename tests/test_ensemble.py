@@ -115,3 +115,20 @@ def test_a_pose_jitter_of_the_wrong_length_is_named():
     from envs import scenario
     with pytest.raises(ValueError, match="pose_jitter_deg needs 6"):
         scenario.make([3.0], t_end=4.0, pose_jitter_deg=[1.0, 2.0])
+
+
+def test_switch_jitter_moves_each_members_target_switches_and_push_together_and_nothing_else(tmp_path):
+    from experiments import ensemble
+    base = config.load("push_acc").scenario_specs()[0][0]
+    plain = ensemble.Robust(members=4, start_speed_jitter_pct=5.0, seed=3)
+    moved = plain.model_copy(update={"switch_jitter_s": 0.3})
+    a, b = ensemble.expand(base, plain), ensemble.expand(base, moved)
+    for x, y, (*_, d) in zip(a, b, moved.courses()):
+        assert (x.rough_seed, x.v_start) == (y.rough_seed, y.v_start)  # the older draws are unchanged
+        assert 0 < abs(d) <= 0.3 and x.seg_start == (0.0, 12.0)
+        assert y.seg_start == (0.0, round(12.0 + d, 9))
+        assert y.push_start[0] == pytest.approx(12.0 + d) and y.push_end[0] == pytest.approx(13.5 + d)
+        assert y.push_start[1] == x.push_start[1] == 0.0  # the padding (no push) stays
+    late = base.__class__(**{**base.__dict__, "seg_start": (0.0, 29.9)})
+    with pytest.raises(ValueError, match="switch_jitter_s moves a target switch"):
+        ensemble.expand(late, ensemble.Robust(members=8, switch_jitter_s=2.0))

@@ -293,9 +293,16 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
     flat, = rc.condition_config(cfg, fl).scenario_specs()
     assert [(s.label, s.rough_seed) for s in flat] == [("acc_m0", None), ("dec_m0", None)]
     assert rc.condition_config(cfg, hd).n_steps == 2 * cfg.n_steps
+    (phase, half_phase), = [robustness.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds=[1000, 1001, 1002],
+                                                          names=["switch_phase", "half_dt_switch_phase"])]
+    moved, = rc.condition_config(cfg, phase).scenario_specs()
+    shifts = [s.seg_start[1] - 12.0 for s in moved]
+    assert {s.rough_seed for s in moved} == {None} and len(set(shifts)) == 3  # flat, 3 different switch phases
+    assert all(0 < abs(d) <= robustness.SWITCH_JITTER for d in shifts) and shifts[:3] == shifts[3:]
+    assert half_phase.dt == cfg.dt / 2 and half_phase.n_runs == 3
     seen = []
     report, files = rc.run_change(res, seeds=[1000, 1001, 1002], out=tmp_path / "out", evaluate=change_stand_in(seen))
-    assert [c for c, _ in seen] == [6, 6, 2, 2, 6, 6]  # 2 schedules x 3 courses, or x 1 on flat ground
+    assert [c for c, _ in seen] == [6, 6, 2, 2, 6, 6, 6, 6]  # 2 schedules x 3 courses, or x 1 on flat ground
     by = {c["name"]: c for c in report["conditions"]}
     acc, dec = by["flat"]["per_schedule"]
     assert (acc["schedule"], acc["n_runs"], acc["n_success"], dec["n_success"]) == ("acc", 1, 1, 1)
@@ -306,6 +313,7 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
     assert by["unseen_rough"]["frac_on_speed"] == pytest.approx(4 / 6) and by["unseen_rough"]["frac_running"] == 1.0
     assert by["noisy_rough"]["frac_running"] == pytest.approx(3 / 6)  # columns 0, 2, 4 fall
     assert by["noisy_rough"]["per_schedule"][0]["branches"]["fall"] == 2
+    assert by["switch_phase"]["frac_on_speed"] == 1.0 and by["half_dt_switch_phase"]["per_schedule"][1]["n_runs"] == 3
     assert files == [tmp_path / "out" / "robustness_change.json", tmp_path / "out" / "robustness_change.md"]
     md = files[1].read_text()
     assert "## flat" in md and "| 0 | acc | 1/1 | 1/1 | +1.00 (+1.00 … +1.00) |" in md
