@@ -70,8 +70,11 @@ def summarise_change(labels: Sequence[str], v_tgt, seg_start, branch, v_avg, t_r
         b = np.asarray(branch)[cols]
         ok = b == costs.SUCCESS
         vt = np.asarray(v_tgt, np.float64)[cols[0]]
+        run = b <= costs.STEADY
+        err = np.abs(np.asarray(v_avg, np.float64)[cols] - vt)[run]  # (running, n_seg) m/s
         row = {"schedule": lab, "v_tgt": vt.tolist(), "n_runs": len(cols), "n_running": int(np.sum(b <= costs.STEADY)),
-               "n_success": int(ok.sum()), "branches": {n: int(np.sum(b == k)) for k, n in enumerate(costs.BRANCH_NAMES)}}
+               "n_success": int(ok.sum()),
+               "dv_abs_mean": err.mean(axis=0).tolist() if err.size else None, "branches": {n: int(np.sum(b == k)) for k, n in enumerate(costs.BRANCH_NAMES)}}
         if vt.size == 2:
             dt = np.asarray(t_reach, np.float64)[cols, 1] - np.asarray(seg_start, np.float64)[cols, 1]
             va = np.asarray(v_avg, np.float64)[cols]
@@ -154,14 +157,16 @@ def markdown(report: dict) -> str:
     lines = [f"# Speed-change robustness of `{report['name']}`", "",
              f"Each search's stored best on its own schedules. Success = Eq. (3a): steady and every v_avg window "
              f"within {th['v_tol']} m/s of its target; running = Eq. (2) success or steady; a = Δv_avg / Δt of the "
-             "successful runs (Δt: time to reach the new target).", ""]
+             "successful runs (Δt: time to reach the new target); |Δv| = |v_avg − v_tgt| of each window over the running runs.", ""]
     for c in report["conditions"]:
         lines += [f"## {c['name']}: {c['label']} (dt {c['dt']:g} s, {c['n_steps']} steps, t_sim {c['t_sim']:g} s)", "",
                   f"Running overall: {c['frac_running']:.0%}; Eq. (3a) success: {c['frac_on_speed']:.0%}.", "",
-                  "| search | schedule | running | success | a mean (min … max) m/s² |", "|---|---|---|---|---|"]
+                  "| search | schedule | running | success | a mean (min … max) m/s² | mean \\|Δv\\| per window (m/s) |",
+                  "|---|---|---|---|---|---|"]
         for r in c["per_schedule"]:
+            dv = "–" if not r.get("dv_abs_mean") else ", ".join(f"{x:.2f}" for x in r["dv_abs_mean"])
             acc = "–" if "a_mean" not in r else f"{_a(r['a_mean'])} ({_a(r['a_min'])} … {_a(r['a_max'])})"
             lines.append(f"| {r['search_label'] or r['search']} | {r['schedule']} | {r['n_running']}/{r['n_runs']} | "
-                         f"{r['n_success']}/{r['n_runs']} | {acc} |")
+                         f"{r['n_success']}/{r['n_runs']} | {acc} | {dv} |")
         lines.append("")
     return "\n".join(lines)

@@ -316,7 +316,8 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
     assert by["switch_phase"]["frac_on_speed"] == 1.0 and by["half_dt_switch_phase"]["per_schedule"][1]["n_runs"] == 3
     assert files == [tmp_path / "out" / "robustness_change.json", tmp_path / "out" / "robustness_change.md"]
     md = files[1].read_text()
-    assert "## flat" in md and "| 0 | acc | 1/1 | 1/1 | +1.00 (+1.00 … +1.00) |" in md
+    assert "## flat" in md and "| 0 | acc | 1/1 | 1/1 | +1.00 (+1.00 … +1.00) | 0.00, 0.00 |" in md
+    assert acc["dv_abs_mean"] == pytest.approx([0.02, 0.02])  # unseen_rough: member 0 of 3 is 0.06 off
     with pytest.raises(ValueError, match=r"seeds \[2\] were used by the search"):
         rc.run_change(res, seeds=[2, 1000], out=tmp_path / "out", evaluate=change_stand_in([]))
 
@@ -331,3 +332,4 @@ def test_summary_of_a_speed_change_groups_members_and_keeps_accelerations_of_suc
     assert (r["schedule"], r["n_runs"], r["n_running"], r["n_success"]) == ("C3_dec", 3, 2, 1)
     assert r["a_mean"] == r["a_min"] == r["a_max"] == pytest.approx(-1.5 / 3.0)
     assert r["branches"] == {"success": 1, "steady": 1, "double_stance": 0, "non_steady": 0, "fall": 1}
+    assert r["dv_abs_mean"] == pytest.approx([0.0, 0.1])  # the two running runs' window errors
