@@ -133,8 +133,9 @@ def run_change(result: str | Path, *, seeds: Sequence[int] = robustness.DEFAULT_
     rows = []
     for cond in conds:
         if log is not None:
-            log(f"[robustness --change] {cond.name}: {cfg.n_search} search(es) x {len(cfg.schedule)} schedule(s) "
-                f"x {cond.n_runs} runs, dt {cond.dt:g} s, {cond.n_steps} steps")
+            n_roll = sum(len(per) for per in condition_config(cfg, cond).scenario_specs())
+            log(f"[robustness --change] {cond.name}: {cfg.n_search} search(es), {n_roll} rollouts "
+                f"({cond.n_runs} per schedule), dt {cond.dt:g} s, {cond.n_steps} steps")
         per = evaluate_condition(res_dir, cfg, cond, evaluate)
         n = sum(r["n_runs"] for r in per)
         rows.append({**cond.as_dict(), "frac_running": sum(r["n_running"] for r in per) / n,
