@@ -30,8 +30,8 @@ def isa_rows(reports: dict[str, dict]) -> list[dict]:
              "frac_on_speed": c["frac_on_speed"]} for isa, rep in reports.items() for c in rep["conditions"]]
 
 
-def isa_markdown(rows: Sequence[dict]) -> str:
-    lines = ["| XLA:CPU ISA | condition | running | on speed |", "|---|---|---|---|"]
+def isa_markdown(rows: Sequence[dict], on: str = "on speed") -> str:
+    lines = [f"| XLA:CPU ISA | condition | running | {on} |", "|---|---|---|---|"]
     lines += [f"| {r['isa']} | {r['label']} | {100 * r['frac_running']:.0f} % | {100 * r['frac_on_speed']:.0f} % |"
               for r in rows]
     return "\n".join(lines)
@@ -63,8 +63,9 @@ def run_isas(args, isas: Sequence[str], out: Path) -> list[Path]:
             reports[isa] = json.loads((Path(tmp) / f"{stem}.json").read_text())
     rows = isa_rows(reports)
     checkpoint.write_json(out / f"{stem}_isa.json", {"isas": list(isas), "rows": rows})
-    checkpoint.write_atomic(out / f"{stem}_isa.md", isa_markdown(rows) + "\n")
-    print(isa_markdown(rows))
+    on = "Eq. (3a) success" if getattr(args, "change", False) else "on speed"
+    checkpoint.write_atomic(out / f"{stem}_isa.md", isa_markdown(rows, on) + "\n")
+    print(isa_markdown(rows, on))
     return [out / f"{stem}_isa.json", out / f"{stem}_isa.md"]
 
 
