@@ -167,7 +167,7 @@ def markdown(report: dict) -> str:
         for r in c["per_schedule"]:
             dv = "–" if not r.get("dv_abs_mean") else ", ".join(f"{x:.2f}" for x in r["dv_abs_mean"])
             acc = "–" if "a_mean" not in r else f"{_a(r['a_mean'])} ({_a(r['a_min'])} … {_a(r['a_max'])})"
-            lines.append(f"| {r['search_label'] or r['search']} | {r['schedule']} | {r['n_running']}/{r['n_runs']} | "
+            lines.append(f"| {r['search']} | {r['schedule']} | {r['n_running']}/{r['n_runs']} | "
                          f"{r['n_success']}/{r['n_runs']} | {acc} | {dv} |")
         lines.append("")
     return "\n".join(lines)
