@@ -20,13 +20,13 @@ RESULT/robustness_change.json and .md (atomic).
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
 from experiments import robustness
+from experiments.robustness_report import _fmt, _thresholds_json, condition_head
 
 CHANGE_CONDITIONS = robustness.CONDITIONS + robustness.CHANGE_ONLY
 FILE = "robustness_change"  # RESULT/robustness_change.json, .md
@@ -141,15 +141,11 @@ def run_change(result: str | Path, *, seeds: Sequence[int] = robustness.DEFAULT_
         rows.append({**cond.as_dict(), "frac_running": sum(r["n_running"] for r in per) / n,
                      "frac_on_speed": sum(r["n_success"] for r in per) / n, "per_schedule": per})
     report = {"result": str(res_dir), "name": cfg.name, "search": cfg.search,
-              "thresholds": robustness._thresholds_json(th), "conditions": rows}
+              "thresholds": _thresholds_json(th), "conditions": rows}
     dest = Path(out) if out is not None else res_dir
     checkpoint.write_json(dest / f"{FILE}.json", report)
     checkpoint.write_atomic(dest / f"{FILE}.md", markdown(report) + "\n")
     return report, [dest / f"{FILE}.json", dest / f"{FILE}.md"]
-
-
-def _a(x) -> str:
-    return "–" if x is None or not math.isfinite(x) else f"{x:+.2f}"
 
 
 def markdown(report: dict) -> str:
@@ -160,13 +156,12 @@ def markdown(report: dict) -> str:
              f"within {th['v_tol']} m/s of its target; running = Eq. (2) success or steady; a = Δv_avg / Δt of the "
              "successful runs (Δt: time to reach the new target); |Δv| = |v_avg − v_tgt| of each window over the running runs.", ""]
     for c in report["conditions"]:
-        lines += [f"## {c['name']}: {c['label']} (dt {c['dt']:g} s, {c['n_steps']} steps, t_sim {c['t_sim']:g} s)", "",
-                  f"Running overall: {c['frac_running']:.0%}; Eq. (3a) success: {c['frac_on_speed']:.0%}.", "",
+        lines += condition_head(c, "Eq. (3a) success") + [
                   "| search | schedule | running | success | a mean (min … max) m/s² | mean \\|Δv\\| per window (m/s) |",
                   "|---|---|---|---|---|---|"]
         for r in c["per_schedule"]:
             dv = "–" if not r.get("dv_abs_mean") else ", ".join(f"{x:.2f}" for x in r["dv_abs_mean"])
-            acc = "–" if "a_mean" not in r else f"{_a(r['a_mean'])} ({_a(r['a_min'])} … {_a(r['a_max'])})"
+            acc = "–" if "a_mean" not in r else f"{_fmt(r['a_mean'], '+.2f')} ({_fmt(r['a_min'], '+.2f')} … {_fmt(r['a_max'], '+.2f')})"
             lines.append(f"| {r['search']} | {r['schedule']} | {r['n_running']}/{r['n_runs']} | "
                          f"{r['n_success']}/{r['n_runs']} | {acc} | {dv} |")
         lines.append("")

@@ -20,6 +20,13 @@ def _fmt(x, spec: str = "+.3f") -> str:
     return "–" if x is None else format(x, spec)
 
 
+def condition_head(c: dict, on: str) -> list[str]:
+    """The heading lines of one condition's table: its name, steps and overall fractions (`on` names the
+    second fraction: "on speed", or "Eq. (3a) success" for a speed change)."""
+    return [f"## {c['name']}: {c['label']} (dt {c['dt']:g} s, {c['n_steps']} steps, t_sim {c['t_sim']:g} s)", "",
+            f"Running overall: {c['frac_running']:.0%}; {on}: {c['frac_on_speed']:.0%}.", ""]
+
+
 def markdown(report: dict) -> str:
     """The robustness report as markdown: one table per condition."""
     p = report["policy"]
@@ -31,8 +38,7 @@ def markdown(report: dict) -> str:
             f"|v_avg − v_tgt| < {report['thresholds']['v_tol']} m/s; Δv = v_avg − v_tgt of the running runs.", ""]
     lines = list(head)
     for c in report["conditions"]:
-        lines += [f"## {c['name']}: {c['label']} (dt {c['dt']:g} s, {c['n_steps']} steps, t_sim {c['t_sim']:g} s)", "",
-                  f"Running overall: {c['frac_running']:.0%}; on speed: {c['frac_on_speed']:.0%}.", "",
+        lines += condition_head(c, "on speed") + [
                   "| v_tgt (m/s) | running | on speed | mean Δv (m/s) | mean \\|Δv\\| | max \\|Δv\\| |",
                   "|---|---|---|---|---|---|"]
         for r in c["per_speed"]:
