@@ -231,6 +231,15 @@ def _w_text(w: np.ndarray, meta: dict) -> str:
         return (Path(d) / "w.json").read_text()
 
 
+def found_generation(history: list[list] | None, i: int, best_J: float) -> int | None:
+    """The first generation of search i (history.csv's numbering, from 0) whose best-so-far J reached
+    best_J: where the stored best was found. `generation` in a meta counts the generations done at the
+    checkpoint that wrote the file, and moves on while the best stays. None without history rows for
+    search i (an evaluation-only run)."""
+    gs = [int(r[0]) for r in history or () if int(r[1]) == i and float(r[6]) <= best_J]
+    return min(gs) if gs else None
+
+
 def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, generation: int,
            history: list[list] | None = None) -> list[Path]:
     """Write the best parameters and their measures (and history.csv of `history` rows, if given), all
@@ -239,8 +248,9 @@ def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, ge
     best_z, best_J, best_branch = np.asarray(best_z), np.asarray(best_J), np.asarray(best_branch)
     names = tuple(wparams.NAMES)
     files: dict[Path, str] = {}
-    meta = lambda i: {"config": cfg.name, "generation": generation, "best_J": float(best_J[i]),
-                      "branch": costs.BRANCH_NAMES[int(best_branch[i])]}
+    meta = lambda i: {"config": cfg.name, "generation": generation,
+                      "found_generation": found_generation(history, i, float(best_J[i])),
+                      "best_J": float(best_J[i]), "branch": costs.BRANCH_NAMES[int(best_branch[i])]}
     if cfg.search == "w":
         names_w = []
         for i in range(cfg.n_search):

@@ -82,6 +82,8 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path, capsys):
     assert w.shape == (64,) and np.all(np.isfinite(w))
     doc = json.loads((out / "best_w.json").read_text())
     assert doc["meta"]["best_J"] == pytest.approx(best[1], rel=1e-6)
+    # where the best was found, in history.csv's numbering, not the checkpoint that wrote the file
+    assert doc["meta"]["generation"] == 2 and doc["meta"]["found_generation"] == (0 if best[0] == best[1] else 1)
     bm = json.loads((out / "best_measures.json").read_text())
     m = bm["searches"][0]["scenarios"]["v3.00"]
     assert {"fallen", "x_fall", "v_avg", "d_steady", "cost_of_transport", "n_steps"} <= set(m)
