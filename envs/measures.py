@@ -22,6 +22,11 @@ CHOICES (constants below):
   Whether p_met includes basal power is the env's choice (`neuromech.metabolics.total_power`).
 - Scenario times are compared with a slack of TIME_EPS_FRAC x dt (float32 scenario vs step time).
 - t_reach uses V_REACH_TOL = 0.05 m/s on v_step, checked every step from seg_start[k] (and at init).
+- Ground force (ours; the paper's cost has none): grf_exc integrates, over the window time, each leg's
+  normal ground force above GRF_CAP_BW = 3.0 body weights (human running peaks at 2.1-2.6 BW from 2 to
+  5 m/s, SD 0.2, Hamner & Delp 2013 in experiments/data/human_running.json: the cap is the 4 m/s mean
+  plus two SD), so a human-like force plate leaves it at 0 and a hard foot strike does not; grf_peak is
+  the largest per-leg normal force inside the windows. Both read the force the integrator applied.
 - v_wrong (paper §III-C, the constraint against "first the wrong way" speed changes): the largest
   excursion of v_step AGAINST the commanded change, from v_ref = v_step at the switch, while segment k
   lasts (seg_start[k] .. win_end[k]); v_step is a per-step mean, so within-step oscillation is not counted.
@@ -35,7 +40,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.scenario import Scenario
-from neuromech.body import DEFAULT
+from neuromech.body import DEFAULT, G
 
 Z_FALL = 0.6  # m, pelvis height above the ground under it; running keeps it above ~0.85 m
 THETA_FALL = 45.0 * math.pi / 180.0  # rad, |trunk pitch|; running lean is ~5-15 deg
@@ -53,6 +58,7 @@ COT_NO_DISTANCE = 1e3  # J/(kg m), C_E reported when the model did not move forw
 # window ending at the rollout's last step is reached although t_end and n*dt differ by an ulp
 # (float32 ulp at 30 s is 2e-6 s = 0.004 dt at dt = 0.5 ms).
 TIME_EPS_FRAC = 0.01
+GRF_CAP_BW = 3.0  # body weights, per leg: the normal force above which grf_exc counts (module CHOICES)
 
 
 @struct.dataclass
@@ -68,6 +74,7 @@ class StepInfo:
       x_ankle: (2,) m, ankle forward position per leg
       p_met:   W, total metabolic power of the 18 muscles (basal included or not, as the env decides)
       tau_lim: N m, sum over both legs' hip, knee and ankle of |passive joint-stop torque| applied
+      f_n:     (2,) N, normal ground force per leg (heel + ball) the integrator applied over the step
       finite:  bool, the state is finite
     """
 
@@ -80,6 +87,7 @@ class StepInfo:
     x_ankle: jnp.ndarray
     p_met: jnp.ndarray
     tau_lim: jnp.ndarray
+    f_n: jnp.ndarray
     finite: jnp.ndarray
 
 
@@ -115,6 +123,8 @@ class Measures:
       e_met:         () J, metabolic energy (integral of p_met) while upright
       lim_imp:       () N m s, integral of the joint stops' |torque| (StepInfo.tau_lim) inside the windows
       t_win:         () s, time inside the windows (for the mean stop torque)
+      grf_exc:       () BW s, integral over the window time of sum_legs max(0, f_n / (m g) - GRF_CAP_BW)
+      grf_peak:      () BW, the largest per-leg normal ground force of a step inside the windows
       t_reach:       (n_seg,) s, first t >= seg_start[k] with |v_step - v_tgt[k]| <= V_REACH_TOL
                      (absolute time, inf if never; `dt_reach` is the same after the segment start)
       seg_start:     (n_seg,) s, copy of the scenario's segment starts (for `dt_reach`)
@@ -154,6 +164,8 @@ class Measures:
     e_met: jnp.ndarray
     lim_imp: jnp.ndarray
     t_win: jnp.ndarray
+    grf_exc: jnp.ndarray
+    grf_peak: jnp.ndarray
     t_reach: jnp.ndarray
     seg_start: jnp.ndarray
     v_ref: jnp.ndarray
@@ -199,6 +211,11 @@ class Measures:
     def lim_mean(self) -> jnp.ndarray:
         """N m, mean joint-stop |torque| over the window time (the optional cost term, docs/measures.md)."""
         return jnp.where(self.t_win > 0, self.lim_imp / jnp.maximum(self.t_win, 1e-9), 0.0)
+
+    @property
+    def grf_exc_mean(self) -> jnp.ndarray:
+        """BW, the mean normal force above GRF_CAP_BW over the window time (the optional cost term)."""
+        return jnp.where(self.t_win > 0, self.grf_exc / jnp.maximum(self.t_win, 1e-9), 0.0)
 
     @property
     def dt_reach(self) -> jnp.ndarray:
@@ -269,7 +286,7 @@ def init(info0: StepInfo, sc: Scenario, body_mass: float = DEFAULT.seg.mass) -> 
         x_ws=jnp.where(at_ws, x0, 0.0).astype(f), reached_ws=at_ws, reached_we=jnp.zeros((n,), bool),
         v_avg=jnp.zeros((n,), f), t_ds=zero, t_flight=zero, s_td=jnp.zeros((2, N_STATE), f),
         k_td=jnp.full((2,), -1, i32), n_td_win=jnp.zeros((2,), i32), d_sq_sum=zero,
-        n_d=jnp.zeros((), i32), e_met=zero, lim_imp=zero, t_win=zero, t_reach=jnp.where(reach, t0, jnp.inf).astype(f),
+        n_d=jnp.zeros((), i32), e_met=zero, lim_imp=zero, t_win=zero, grf_exc=zero, grf_peak=zero, t_reach=jnp.where(reach, t0, jnp.inf).astype(f),
         seg_start=jnp.asarray(sc.seg_start, f), v_ref=jnp.full((n,), vx0, f), v_wrong=jnp.zeros((n,), f),
         body_mass=float(body_mass))
 
@@ -339,6 +356,15 @@ def _joint_stops(m: Measures, info: StepInfo, w_time: jnp.ndarray) -> dict:
     return dict(lim_imp=m.lim_imp + jnp.asarray(info.tau_lim, m.x0.dtype) * w_time, t_win=m.t_win + w_time)
 
 
+def _ground_force(m: Measures, info: StepInfo, w_time: jnp.ndarray) -> dict:
+    """The applied normal ground force in body weights: its excess over GRF_CAP_BW integrated over the
+    window time w_time of the step, and its largest value in a step that lies in the windows."""
+    bw = jnp.asarray(info.f_n, m.x0.dtype) / (m.body_mass * G)  # (2,)
+    exc = jnp.sum(jnp.clip(bw - GRF_CAP_BW, 0.0, None))
+    return dict(grf_exc=m.grf_exc + exc * w_time,
+                grf_peak=jnp.where(w_time > 0, jnp.maximum(m.grf_peak, jnp.max(bw)), m.grf_peak))
+
+
 def _window_speed(m: Measures, n: _Now) -> dict:
     """v_avg: pelvis x interpolated at the window crossings (paper Eq. (2), (3) v_avg)."""
     span = n.t - m.t_live
@@ -401,7 +427,7 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
         lengths, in_win = _step_length(m, n, td)
         new = m.replace(t_live=n.t, x_live=n.x, v_step=v_step, e_met=m.e_met + jnp.asarray(info.p_met, f) * dt,
                         **tds, **lengths, **_stance_times(m, n, w_time), **_window_speed(m, n),
-                        **_joint_stops(m, info, w_time),
+                        **_joint_stops(m, info, w_time), **_ground_force(m, info, w_time),
                         **_steadiness(m, info, n, td, in_win), **_speed_change(m, n, sc, v_step))
         new = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), new, m)  # keep dtypes fixed
         out = tree_where(live, new, m)

@@ -134,7 +134,7 @@ def _info(ec: EnvConsts, ps: physics.PhysState, sc: Scenario, t: jnp.ndarray, co
     return measures.StepInfo(
         t=jnp.asarray(t, dtype), x=ps.qpos[0], z=ps.qpos[1] - terrain.height(sc.terrain, ps.qpos[0]),
         vx=ps.qvel[0], theta=ps.qpos[2], contact=contact, x_ankle=x_ankle, p_met=jnp.asarray(p_met, dtype),
-        tau_lim=jnp.sum(jnp.abs(ps.tau_lim)), finite=physics.is_finite(ps))
+        tau_lim=jnp.sum(jnp.abs(ps.tau_lim)), f_n=jnp.sum(ps.grf[..., 1], axis=-1), finite=physics.is_finite(ps))
 
 
 def _met_power(ec: EnvConsts, stim, act, mo) -> jnp.ndarray:

@@ -92,6 +92,8 @@ class Config(_Model):
     v_wrong_max: float | None = Field(None, gt=0.0, le=10.0)
     # 1/(N m), the optional joint-stop term of Eq. (2a) (optim.costs.Thresholds.limit_weight); 0: off
     limit_weight: float = Field(0.0, ge=0.0, le=10.0)
+    # 1/BW, the optional ground-force term of Eq. (2a) (optim.costs.Thresholds.grf_weight); 0: off
+    grf_weight: float = Field(0.0, ge=0.0, le=1000.0)
 
     def plant_step_warning(self) -> str | None:
         """A warning when the plant step dt / substeps or its muscle substeps are coarser than the converged
@@ -108,7 +110,7 @@ class Config(_Model):
         """The `optim.costs.Thresholds` of this config's branch selection."""
         from optim import costs
         return costs.Thresholds(d_steady_max=self.d_steady_max, min_steps=self.min_steps, t_ds_max=self.t_ds_max,
-                                v_tol=self.v_tol, limit_weight=self.limit_weight,
+                                v_tol=self.v_tol, limit_weight=self.limit_weight, grf_weight=self.grf_weight,
                                 v_wrong_max=float("inf") if self.v_wrong_max is None else self.v_wrong_max)
 
     @pydantic.field_validator("dt")

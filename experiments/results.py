@@ -51,7 +51,8 @@ RESULT_FILES = (CONFIG_FILE, HISTORY_FILE, MEASURES_FILE, SWEEP_FILE, K_FILE)
 HISTORY_COLUMNS = ("generation", "search", "v_tgt", "best_J", "mean_J", "sigma", "best_so_far", "wall_s",
                    "n_success", "n_steady", "n_double_stance", "n_non_steady", "n_fall")
 MEASURE_FIELDS = ("fallen", "x_fall", "t_ds", "t_flight", "v_avg", "cost_of_transport", "d_steady",
-                  "t_reach", "n_steps", "v_step", "step_len_mean", "v_wrong", "lim_per_stride")
+                  "t_reach", "n_steps", "v_step", "step_len_mean", "v_wrong", "lim_per_stride",
+                  "grf_peak", "grf_exc_mean")
 
 
 # ---------------------------------------------------------------- the folder and its config

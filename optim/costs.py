@@ -56,6 +56,9 @@ class Thresholds:
     limit_weight: 1/(N m); optional joint-stop term (ours, after SCONE's DofLimitMeasure): Eq. (2a)
                   adds limit_weight x the mean |stop torque| over the window (`Measures.lim_mean`),
                   so a gait that rests on its stops pays for it. 0 (default): off, the paper's cost.
+    grf_weight:   1/BW; optional ground-force term (ours, after SCONE's ReactionForceMeasure): Eq. (2a)
+                  adds grf_weight x the mean normal force above 3 BW per leg over the window
+                  (`Measures.grf_exc_mean`), so a hard foot strike pays for its spike. 0 (default): off.
     """
 
     d_steady_max: float = 0.5
@@ -64,6 +67,7 @@ class Thresholds:
     v_tol: float = 0.05
     v_wrong_max: float = float("inf")
     limit_weight: float = 0.0
+    grf_weight: float = 0.0
 
     @property
     def constrained(self) -> bool:
@@ -191,9 +195,17 @@ def joint_stop_term(m, th: Thresholds):
     return th.limit_weight * _clean(m.lim_mean)
 
 
+def ground_force_term(m, th: Thresholds):
+    """The optional ground-force term (Thresholds.grf_weight), 0 when off (static: no trace of it)."""
+    if th.grf_weight == 0.0:
+        return 0.0
+    return th.grf_weight * _clean(m.grf_exc_mean)
+
+
 def J_w(m, sc, th: Thresholds = Thresholds()):
     """() cost of Eq. (2) for one rollout; finite for every input."""
-    a = steady_run(_clean(m.v_avg), sc.v_tgt, _clean(m.cost_of_transport) + joint_stop_term(m, th))
+    extra = joint_stop_term(m, th) + ground_force_term(m, th)
+    a = steady_run(_clean(m.v_avg), sc.v_tgt, _clean(m.cost_of_transport) + extra)
     values = jnp.stack((a, a) + _upper_branches(m, sc))  # slot SUCCESS unused by Eq. (2)
     return values[branch_w(m, th)]
 

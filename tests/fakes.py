@@ -15,6 +15,8 @@ class FakeMeasures:
     t_reach: jax.Array
     n_steps: jax.Array
     v_wrong: jax.Array | None = None  # read only with the §III-C constraint on
+    lim_mean: jax.Array | None = None  # read only with limit_weight > 0
+    grf_exc_mean: jax.Array | None = None  # read only with grf_weight > 0
 
 
 @struct.dataclass

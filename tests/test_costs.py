@@ -48,6 +48,19 @@ def test_steady_run_cost_is_c1_speed_error_plus_cost_of_transport():
     np.testing.assert_allclose(f(costs.J_w(m, SC1)), C1 * 0.02 + 3.5, rtol=RTOL)
 
 
+def test_optional_stop_and_ground_force_terms_add_to_eq2a_only_when_weighted():
+    # off (the paper's cost): the fields are not even read; on: C_E + weight x mean, in the steady branch
+    m = meas(v_avg=[3.02], cost_of_transport=3.5)
+    np.testing.assert_allclose(f(costs.J_w(m, SC1)), C1 * 0.02 + 3.5, rtol=RTOL)  # lim_mean, grf_exc_mean None
+    m = m.replace(lim_mean=jnp.asarray(4.0, jnp.float32), grf_exc_mean=jnp.asarray(0.05, jnp.float32))
+    th = Thresholds(limit_weight=0.1, grf_weight=20.0)
+    np.testing.assert_allclose(f(costs.J_w(m, SC1, th)), C1 * 0.02 + 3.5 + 0.1 * 4.0 + 20.0 * 0.05, rtol=RTOL)
+    np.testing.assert_allclose(f(costs.J_w(m, SC1, Thresholds(grf_weight=20.0))), C1 * 0.02 + 3.5 + 1.0, rtol=RTOL)
+    # a fall stays a fall: the terms live in Eq. (2a)
+    fallen = m.replace(fallen=jnp.asarray(True))
+    np.testing.assert_allclose(f(costs.J_w(fallen, SC1, th)), 3 * C0 - 25.0, rtol=RTOL)
+
+
 def test_double_stance_cost_is_c0_plus_c1_tds_plus_speed_error():
     m = meas(t_ds=0.12, v_avg=[2.7])
     assert int(costs.branch_w(m)) == costs.DOUBLE

@@ -12,6 +12,7 @@ import pytest
 from envs import measures as M
 from envs.scenario import make
 
+BW = M.DEFAULT.seg.mass * M.G  # N, body weight
 DT = 0.005  # s; every event time below is a whole number of steps, so the answers are exact
 P, C = 140, 50  # stride period 0.7 s, contact 0.25 s per leg; step time 0.35 s, flight 0.1 s/step
 REACH = 0.3  # m, the foot is placed this far ahead of the pelvis at touch-down
@@ -47,12 +48,13 @@ def placements(x: np.ndarray, con: np.ndarray) -> np.ndarray:
 
 
 def traj(n: int, x: np.ndarray, vx: np.ndarray, con: np.ndarray, *, z=None, theta=None, p_met=None,
-         finite=None, xa=None) -> dict:
+         finite=None, xa=None, f_n=None) -> dict:
     t = np.arange(n + 1) * DT
     return dict(t=t, x=x, z=np.full(n + 1, 1.0) if z is None else z, vx=vx,
                 theta=np.full(n + 1, 0.1) if theta is None else theta, contact=con,
                 x_ankle=placements(x, con) if xa is None else xa,
                 p_met=np.full(n + 1, 500.0) if p_met is None else p_met, tau_lim=np.full(n + 1, 2.0),
+                f_n=np.where(con, 2.0 * BW, 0.0) if f_n is None else f_n,
                 finite=np.ones(n + 1, bool) if finite is None else finite)
 
 
@@ -67,6 +69,7 @@ def to_info(d: dict, sl) -> M.StepInfo:
                       vx=jnp.asarray(d["vx"][sl], f), theta=jnp.asarray(d["theta"][sl], f),
                       contact=jnp.asarray(d["contact"][sl], bool), x_ankle=jnp.asarray(d["x_ankle"][sl], f),
                       p_met=jnp.asarray(d["p_met"][sl], f), tau_lim=jnp.asarray(d["tau_lim"][sl], f),
+                      f_n=jnp.asarray(d["f_n"][sl], f),
                       finite=jnp.asarray(d["finite"][sl], bool))
 
 
@@ -130,6 +133,26 @@ def test_running_at_3_mps_gives_known_step_length_speed_and_flight_time():
     assert float(m.lim_imp) == pytest.approx(2.0 * 2.1, rel=1e-4)
     assert float(m.lim_mean) == pytest.approx(2.0, rel=1e-4)
     assert float(m.lim_per_stride) == pytest.approx(4.2 / 3, rel=1e-4)
+
+
+def test_a_foot_strike_above_three_body_weights_is_measured_as_its_excess_impulse():
+    # human running peaks at 2.1-2.6 BW: a stance at 2 BW adds nothing; a 10-step (50 ms) spike of
+    # 8 BW at each touch-down adds 5 BW x 50 ms per step inside the window
+    sc = make([3.0], t_end=4.1, settle=2.0)
+    n, d = 820, steady(820)
+    m = run(d, sc)
+    assert float(m.grf_exc) == pytest.approx(0.0, abs=1e-7) and float(m.grf_exc_mean) == pytest.approx(0.0, abs=1e-7)
+    assert float(m.grf_peak) == pytest.approx(2.0, rel=1e-5)
+    con = d["contact"]
+    rise = con & ~np.concatenate([np.zeros((1, 2), bool), con[:-1]])
+    spike = np.zeros_like(con)
+    for k in range(10):
+        spike[k:] |= rise[: n + 1 - k]
+    m = run({**d, "f_n": np.where(spike, 8.0 * BW, d["f_n"])}, sc)
+    # touch-downs inside (2.0, 4.1] s: 6 (2.1, 2.45, ..., 3.85 s), each spiking for 10 steps
+    assert float(m.grf_exc) == pytest.approx(6 * 10 * DT * 5.0, rel=1e-3)
+    assert float(m.grf_exc_mean) == pytest.approx(6 * 10 * DT * 5.0 / 2.1, rel=1e-3)
+    assert float(m.grf_peak) == pytest.approx(8.0, rel=1e-5)
 
 
 def test_long_contacts_give_known_double_stance_time_and_no_flight():
