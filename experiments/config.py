@@ -90,9 +90,9 @@ class Config(_Model):
     # m/s, the §III-C constraint against "first the wrong way" speed changes (optim.costs.Thresholds);
     # None: off (the paper's Eq. (3)). Only K and dc searches change speed.
     v_wrong_max: float | None = Field(None, gt=0.0, le=10.0)
-    # 1/(N m), the optional joint-stop term of Eq. (2a) (optim.costs.Thresholds.limit_weight); 0: off
+    # 1/(N m), the optional joint-stop term of Eq. (2a), (3a), (3b) (optim.costs.Thresholds.limit_weight); 0: off
     limit_weight: float = Field(0.0, ge=0.0, le=10.0)
-    # 1/BW, the optional ground-force term of Eq. (2a) (optim.costs.Thresholds.grf_weight); 0: off
+    # 1/BW, the optional ground-force term of Eq. (2a), (3a), (3b) (optim.costs.Thresholds.grf_weight); 0: off
     grf_weight: float = Field(0.0, ge=0.0, le=1000.0)
 
     def plant_step_warning(self) -> str | None:

@@ -53,11 +53,12 @@ class Thresholds:
     v_wrong_max:  m/s; the §III-C constraint (ours; the paper asks for one): Eq. (3) success also needs
                   every `v_wrong` (how far the speed first went against the commanded change) at most
                   this, and Eq. (3b) adds c1 x the excess. inf (default): off, the paper's cost.
-    limit_weight: 1/(N m); optional joint-stop term (ours, after SCONE's DofLimitMeasure): Eq. (2a)
-                  adds limit_weight x the mean |stop torque| over the window (`Measures.lim_mean`),
-                  so a gait that rests on its stops pays for it. 0 (default): off, the paper's cost.
-    grf_weight:   1/BW; optional ground-force term (ours, after SCONE's ReactionForceMeasure): Eq. (2a)
-                  adds grf_weight x the mean normal force above 3 BW per leg over the window
+    limit_weight: 1/(N m); optional joint-stop term (ours, after SCONE's DofLimitMeasure): Eq. (2a),
+                  (3a) and (3b) add limit_weight x the mean |stop torque| over the window
+                  (`Measures.lim_mean`), so a gait that rests on its stops pays for it. 0 (default): off,
+                  the paper's cost.
+    grf_weight:   1/BW; optional ground-force term (ours, after SCONE's ReactionForceMeasure): Eq. (2a),
+                  (3a) and (3b) add grf_weight x the mean normal force above 3 BW per leg over the window
                   (`Measures.grf_exc_mean`), so a hard foot strike pays for its spike. 0 (default): off.
     """
 
@@ -105,15 +106,17 @@ def fall(x_fall):
     return 3 * C0 - _term(x_fall)  # paper Eq. (2d)
 
 
-def speed_change(dt_reach):
-    """Eq. (3a): -c0 + dt.  dt_reach () s, time to reach the new target(s)."""
-    return -C0 + _term(dt_reach)  # paper Eq. (3a)
+def speed_change(dt_reach, extra=0.0):
+    """Eq. (3a): -c0 + dt.  dt_reach () s, time to reach the new target(s); extra: the optional terms
+    (`optional_terms`, 0 for the paper's cost)."""
+    return -C0 + _term(dt_reach + extra)  # paper Eq. (3a)
 
 
-def steady_windows(v_avg, v_tgt, excess=0.0):
+def steady_windows(v_avg, v_tgt, excess=0.0, extra=0.0):
     """Eq. (3b): |v_avg,1 - v_tgt,1| + |v_avg,2 - v_tgt,2| (summed over all windows), plus c1 x the
-    wrong-way `excess` (m/s, `wrong_way_excess`; 0 without the §III-C constraint)."""
-    return _term(_speed_error(v_avg, v_tgt) + C1 * excess)  # paper Eq. (3b)
+    wrong-way `excess` (m/s, `wrong_way_excess`; 0 without the §III-C constraint), plus the optional
+    terms `extra`."""
+    return _term(_speed_error(v_avg, v_tgt) + C1 * excess + extra)  # paper Eq. (3b)
 
 
 def wrong_way_excess(v_wrong, v_wrong_max):
@@ -202,9 +205,15 @@ def ground_force_term(m, th: Thresholds):
     return th.grf_weight * _clean(m.grf_exc_mean)
 
 
+def optional_terms(m, th: Thresholds):
+    """The optional terms of a running branch, (2a), (3a) and (3b): joint stops and ground force (0, and
+    not traced, when both weights are 0: the paper's cost)."""
+    return joint_stop_term(m, th) + ground_force_term(m, th)
+
+
 def J_w(m, sc, th: Thresholds = Thresholds()):
     """() cost of Eq. (2) for one rollout; finite for every input."""
-    extra = joint_stop_term(m, th) + ground_force_term(m, th)
+    extra = optional_terms(m, th)
     a = steady_run(_clean(m.v_avg), sc.v_tgt, _clean(m.cost_of_transport) + extra)
     values = jnp.stack((a, a) + _upper_branches(m, sc))  # slot SUCCESS unused by Eq. (2)
     return values[branch_w(m, th)]
@@ -215,8 +224,9 @@ def J_change(m, sc, th: Thresholds = Thresholds()):
 
     `sc.v_tgt` holds the schedule (v_tgt,1, v_tgt,2, ...); Delta t is `reach_time`.
     """
-    a = speed_change(reach_time(m, sc))
-    b = steady_windows(_clean(m.v_avg), sc.v_tgt, _excess(m, th))
+    extra = optional_terms(m, th)
+    a = speed_change(reach_time(m, sc), extra)
+    b = steady_windows(_clean(m.v_avg), sc.v_tgt, _excess(m, th), extra)
     values = jnp.stack((a, b) + _upper_branches(m, sc))
     return values[branch_change(m, sc, th)]
 

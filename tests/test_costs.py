@@ -48,7 +48,7 @@ def test_steady_run_cost_is_c1_speed_error_plus_cost_of_transport():
     np.testing.assert_allclose(f(costs.J_w(m, SC1)), C1 * 0.02 + 3.5, rtol=RTOL)
 
 
-def test_optional_stop_and_ground_force_terms_add_to_eq2a_only_when_weighted():
+def test_optional_stop_and_ground_force_terms_add_to_every_running_branch_only_when_weighted():
     # off (the paper's cost): the fields are not even read; on: C_E + weight x mean, in the steady branch
     m = meas(v_avg=[3.02], cost_of_transport=3.5)
     np.testing.assert_allclose(f(costs.J_w(m, SC1)), C1 * 0.02 + 3.5, rtol=RTOL)  # lim_mean, grf_exc_mean None
@@ -59,6 +59,12 @@ def test_optional_stop_and_ground_force_terms_add_to_eq2a_only_when_weighted():
     # a fall stays a fall: the terms live in Eq. (2a)
     fallen = m.replace(fallen=jnp.asarray(True))
     np.testing.assert_allclose(f(costs.J_w(fallen, SC1, th)), 3 * C0 - 25.0, rtol=RTOL)
+    # Eq. (3a) and (3b) carry them too: a speed change that reaches its target after 0.4 s, or misses a window
+    acc = meas(v_avg=[2.41, 3.88], t_reach=[0.0, 12.4]).replace(
+        lim_mean=jnp.asarray(4.0, jnp.float32), grf_exc_mean=jnp.asarray(0.05, jnp.float32))
+    np.testing.assert_allclose(f(costs.J_change(acc, SC_ACC, th)), -C0 + 0.4 + 1.4, rtol=RTOL)
+    slow = acc.replace(v_avg=jnp.asarray([2.41, 3.8], jnp.float32))
+    np.testing.assert_allclose(f(costs.J_change(slow, SC_ACC, th)), 0.01 + 0.1 + 1.4, rtol=1e-5)
 
 
 def test_double_stance_cost_is_c0_plus_c1_tds_plus_speed_error():
