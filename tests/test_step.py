@@ -138,18 +138,3 @@ def test_traced_start_speed_equals_a_pose_built_at_that_speed(env):
     assert float(traced.phys.qvel[0]) == pytest.approx(2.4)
     assert float(st.reset(ec, sc).phys.qvel[0]) == pytest.approx(3.0)
 
-
-def test_ground_force_measures_read_the_force_the_integrator_applied(env):
-    """grf_peak and grf_exc of the measures equal the recorded applied normal force per foot, step by step
-    (the default w lands and runs its first steps within 0.5 s)."""
-    from envs import measures
-    from neuromech.body import G
-    ec, _ = env
-    sc = scenario.stack([scenario.ScenarioSpec("f", (3.0,), (0.0,), 0.5, 0.0, None, 10.0, v_start=3.0)])
-    w = jnp.asarray(wparams.defaults(), jnp.float32)[None]
-    traj, m = rollout.record_columns(ec, w, jnp.zeros((1, 5), jnp.float32), sc, 1000, 1)
-    f_bw = np.asarray(traj.grf)[0, :, :, 1] / (ec.body.seg.mass * G)  # (n, 2) BW per foot
-    assert f_bw.max() > 1.0  # it touched down
-    assert float(m.grf_peak[0]) == pytest.approx(f_bw.max(), rel=1e-5)
-    exc = np.sum(np.clip(f_bw - measures.GRF_CAP_BW, 0.0, None)) * ec.dt
-    assert float(m.grf_exc[0]) == pytest.approx(exc, rel=1e-4, abs=1e-7)

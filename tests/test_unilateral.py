@@ -73,11 +73,12 @@ def test_sliding_friction_opposes_the_slip_and_stops_a_slow_point_without_revers
 
 # ------------------------------------------------------------------ whole recorded runs
 def _record(ec, advance, s0, n):
-    """(q_k, v_k, v_k+1, grf_k+1, done) of every step of a scan of `advance`."""
+    """(q_k, v_k, v_k+1, grf_k+1, done) of every step of a scan of `advance`, and the final state."""
     def body(s, _):
         s2 = advance(s)
         return s2, (s.phys.qpos, s.phys.qvel, s2.phys.qvel, s2.phys.grf, s2.done)
-    return jax.jit(lambda s: jax.lax.scan(body, s, None, length=n)[1])(s0)
+    last, ys = jax.jit(lambda s: jax.lax.scan(body, s, None, length=n))(s0)
+    return ys, last
 
 
 def _rebuilt_root_force(seg, q, v, v2, dt):
@@ -90,8 +91,8 @@ def _gait_run(dt=5e-4, t=3.0):
     ec = st.EnvConsts.build(dt=dt, backend="planar")
     sc = scenario.make([3.0], t_end=t, settle=1.5)
     w = jnp.asarray(wparams.load(GAIT), jnp.float32)
-    out = _record(ec, lambda s: st.step(ec, w, jnp.zeros(5), sc, s), st.reset(ec, sc), int(round(t / dt)))
-    return ec, [np.asarray(x) for x in out]
+    out, last = _record(ec, lambda s: st.step(ec, w, jnp.zeros(5), sc, s), st.reset(ec, sc), int(round(t / dt)))
+    return ec, [np.asarray(x) for x in out], sc, jax.tree.map(np.asarray, last.meas)
 
 
 def _check_one_ground_force(seg, weight, dt, q, v, v2, grf, done):
@@ -114,16 +115,33 @@ def _chatter(f: np.ndarray) -> float:
 
 
 def test_running_gait_applied_force_equals_recorded_is_never_negative_and_stays_in_the_cone():
-    ec, (q, v, v2, grf, done) = _gait_run()
+    ec, (q, v, v2, grf, done), *_ = _gait_run()
     assert grf[..., 1].sum(axis=(1, 2)).max() > ec.phys.weight  # it ran on the ground
     _check_one_ground_force(ec.body.seg, ec.phys.weight, ec.dt, q, v, v2, grf, done)
 
 
 def test_running_gait_ground_force_has_no_step_to_step_chatter():
-    ec, (q, v, v2, grf, done) = _gait_run()
+    ec, (q, v, v2, grf, done), *_ = _gait_run()
     # a dt-period oscillation of any contact point's force stays below 2 % of body weight
     assert _chatter(grf[..., 1]) < 0.02 * ec.phys.weight
     assert _chatter(grf[..., 0]) < 0.02 * ec.phys.weight
+
+
+def test_the_ground_force_measures_read_the_applied_force_step_by_step():
+    # grf_peak: the largest per-leg normal force of a step in the window; grf_exc: its excess over
+    # 3 BW integrated over the window time (envs/measures.py)
+    from envs import measures
+    ec, (q, v, v2, grf, done), sc, m = _gait_run()
+    assert not done.any()
+    f_bw = grf[..., 1].sum(axis=-1) / ec.phys.weight  # (n, 2) per leg
+    t = (np.arange(len(f_bw)) + 1) * ec.dt
+    ws, we = float(sc.win_start[0]), float(sc.win_end[0])
+    w_time = np.clip(np.minimum(t, we) - np.maximum(t - ec.dt, ws), 0.0, None)
+    assert f_bw[w_time > 0].max() > 1.5  # it ran on the ground
+    assert float(m.grf_peak) == pytest.approx(f_bw[w_time > 0].max(), rel=1e-5)
+    # this runner lands softly, below the human-range cap (the excess itself on a spiking trajectory:
+    # tests/test_measures.py), so its excess must read 0
+    assert f_bw[w_time > 0].max() < measures.GRF_CAP_BW and float(m.grf_exc) == 0.0
 
 
 def test_passive_drop_and_slide_applied_force_equals_recorded_is_never_negative_and_stays_in_the_cone():
@@ -154,7 +172,7 @@ def test_passive_drop_and_slide_applied_force_equals_recorded_is_never_negative_
 
 
 def test_vertical_impulse_of_a_running_stride_is_body_weight_times_stride_time():
-    ec, (q, v, v2, grf, done) = _gait_run()
+    ec, (q, v, v2, grf, done), *_ = _gait_run()
     fz_r = grf[:, 0, :, 1].sum(-1)
     down = np.flatnonzero(np.diff((fz_r > 0).astype(int)) == 1) + 1  # right touch-downs
     down = down[~done[down]]
