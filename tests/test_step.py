@@ -137,4 +137,3 @@ def test_traced_start_speed_equals_a_pose_built_at_that_speed(env):
     _leaves_close(traced, built, 0.0, 0.0, "reset(vx=2.4) vs Pose(vx=2.4)")
     assert float(traced.phys.qvel[0]) == pytest.approx(2.4)
     assert float(st.reset(ec, sc).phys.qvel[0]) == pytest.approx(3.0)
-
