@@ -27,6 +27,9 @@ CHOICES (constants below):
   5 m/s, SD 0.2, Hamner & Delp 2013 in experiments/data/human_running.json: the cap is the 4 m/s mean
   plus two SD), so a human-like force plate leaves it at 0 and a hard foot strike does not; grf_peak is
   the largest per-leg normal force inside the windows. Both read the force the integrator applied.
+- Cadence and trunk (ours, for the optional human-gait terms of Eq. (2a)): step_freq = (n - 1)/(t_last -
+  t_first) over the n touch-downs of either leg inside the windows (exact for a periodic gait, no
+  count quantisation); trunk_mean and trunk_sd are the window-time mean and standard deviation of theta.
 - v_wrong (paper §III-C, the constraint against "first the wrong way" speed changes): the largest
   excursion of v_step AGAINST the commanded change, from v_ref = v_step at the switch, while segment k
   lasts (seg_start[k] .. win_end[k]); v_step is a per-step mean, so within-step oscillation is not counted.
@@ -125,6 +128,8 @@ class Measures:
       t_win:         () s, time inside the windows (for the mean stop torque)
       grf_exc:       () BW s, integral over the window time of sum_legs max(0, f_n / (m g) - GRF_CAP_BW)
       grf_peak:      () BW, the largest per-leg normal ground force of a step inside the windows
+      td_first, td_last: () s, times of the first and the last touch-down (either leg) inside the windows
+      th_int, th_sq_int: () rad s, rad^2 s, integrals of theta and theta^2 over the window time
       t_reach:       (n_seg,) s, first t >= seg_start[k] with |v_step - v_tgt[k]| <= V_REACH_TOL
                      (absolute time, inf if never; `dt_reach` is the same after the segment start)
       seg_start:     (n_seg,) s, copy of the scenario's segment starts (for `dt_reach`)
@@ -166,6 +171,10 @@ class Measures:
     t_win: jnp.ndarray
     grf_exc: jnp.ndarray
     grf_peak: jnp.ndarray
+    td_first: jnp.ndarray
+    td_last: jnp.ndarray
+    th_int: jnp.ndarray
+    th_sq_int: jnp.ndarray
     t_reach: jnp.ndarray
     seg_start: jnp.ndarray
     v_ref: jnp.ndarray
@@ -216,6 +225,26 @@ class Measures:
     def grf_exc_mean(self) -> jnp.ndarray:
         """BW, the mean normal force above GRF_CAP_BW over the window time (the optional cost term)."""
         return jnp.where(self.t_win > 0, self.grf_exc / jnp.maximum(self.t_win, 1e-9), 0.0)
+
+    @property
+    def step_freq(self) -> jnp.ndarray:
+        """1/s, steps (touch-downs of either leg) per second inside the windows; 0 below 2 touch-downs."""
+        f = self.td_first.dtype
+        gaps = (jnp.sum(self.n_td_win, axis=-1) - 1).astype(f)
+        span = self.td_last - self.td_first
+        return jnp.where((gaps > 0) & (span > 0), gaps / jnp.where(span > 0, span, 1.0), 0.0)
+
+    @property
+    def trunk_mean(self) -> jnp.ndarray:
+        """rad, window-time mean trunk pitch theta (forward +); 0 before any window time."""
+        return jnp.where(self.t_win > 0, self.th_int / jnp.maximum(self.t_win, 1e-9), 0.0)
+
+    @property
+    def trunk_sd(self) -> jnp.ndarray:
+        """rad, window-time standard deviation of theta (the within-stride rocking; a sine of range R has
+        sd R / (2 sqrt 2))."""
+        mean_sq = jnp.where(self.t_win > 0, self.th_sq_int / jnp.maximum(self.t_win, 1e-9), 0.0)
+        return jnp.sqrt(jnp.maximum(mean_sq - jnp.square(self.trunk_mean), 0.0))
 
     @property
     def dt_reach(self) -> jnp.ndarray:
@@ -286,7 +315,8 @@ def init(info0: StepInfo, sc: Scenario, body_mass: float = DEFAULT.seg.mass) -> 
         x_ws=jnp.where(at_ws, x0, 0.0).astype(f), reached_ws=at_ws, reached_we=jnp.zeros((n,), bool),
         v_avg=jnp.zeros((n,), f), t_ds=zero, t_flight=zero, s_td=jnp.zeros((2, N_STATE), f),
         k_td=jnp.full((2,), -1, i32), n_td_win=jnp.zeros((2,), i32), d_sq_sum=zero,
-        n_d=jnp.zeros((), i32), e_met=zero, lim_imp=zero, t_win=zero, grf_exc=zero, grf_peak=zero, t_reach=jnp.where(reach, t0, jnp.inf).astype(f),
+        n_d=jnp.zeros((), i32), e_met=zero, lim_imp=zero, t_win=zero, grf_exc=zero, grf_peak=zero,
+        td_first=zero, td_last=zero, th_int=zero, th_sq_int=zero, t_reach=jnp.where(reach, t0, jnp.inf).astype(f),
         seg_start=jnp.asarray(sc.seg_start, f), v_ref=jnp.full((n,), vx0, f), v_wrong=jnp.zeros((n,), f),
         body_mass=float(body_mass))
 
@@ -365,6 +395,16 @@ def _ground_force(m: Measures, info: StepInfo, w_time: jnp.ndarray) -> dict:
                 grf_peak=jnp.where(w_time > 0, jnp.maximum(m.grf_peak, jnp.max(bw)), m.grf_peak))
 
 
+def _cadence_trunk(m: Measures, info: StepInfo, n: _Now, td: jnp.ndarray, in_win: jnp.ndarray,
+                   w_time: jnp.ndarray) -> dict:
+    """The first and last in-window touch-down times (step_freq) and theta integrated over the window time."""
+    rec = jnp.any(td) & jnp.any(in_win)  # the touch-downs _steadiness counts in n_td_win
+    first = rec & (jnp.sum(m.n_td_win) == 0)
+    th = jnp.asarray(info.theta, m.x0.dtype)
+    return dict(td_first=jnp.where(first, n.t, m.td_first), td_last=jnp.where(rec, n.t, m.td_last),
+                th_int=m.th_int + th * w_time, th_sq_int=m.th_sq_int + th * th * w_time)
+
+
 def _window_speed(m: Measures, n: _Now) -> dict:
     """v_avg: pelvis x interpolated at the window crossings (paper Eq. (2), (3) v_avg)."""
     span = n.t - m.t_live
@@ -428,6 +468,7 @@ def update(m: Measures, info: StepInfo, sc: Scenario, dt: float) -> Measures:
         new = m.replace(t_live=n.t, x_live=n.x, v_step=v_step, e_met=m.e_met + jnp.asarray(info.p_met, f) * dt,
                         **tds, **lengths, **_stance_times(m, n, w_time), **_window_speed(m, n),
                         **_joint_stops(m, info, w_time), **_ground_force(m, info, w_time),
+                        **_cadence_trunk(m, info, n, td, in_win, w_time),
                         **_steadiness(m, info, n, td, in_win), **_speed_change(m, n, sc, v_step))
         new = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), new, m)  # keep dtypes fixed
         out = tree_where(live, new, m)

@@ -10,6 +10,7 @@ cross-section checks and derived values, and the loading and error formatting.
 from __future__ import annotations
 
 import json
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, Sequence
@@ -94,6 +95,13 @@ class Config(_Model):
     limit_weight: float = Field(0.0, ge=0.0, le=10.0)
     # 1/BW, the optional ground-force term of Eq. (2a), (3a), (3b) (optim.costs.Thresholds.grf_weight); 0: off
     grf_weight: float = Field(0.0, ge=0.0, le=1000.0)
+    # the optional human-gait terms of Eq. (2a), (3a), (3b) (optim.costs.Thresholds, docs/human_gait.md); 0: off.
+    # cadence_weight in s (per step/s off cadence_target, 1/s); lean_* in per degree, lean_target_deg in degrees
+    cadence_weight: float = Field(0.0, ge=0.0, le=1000.0)
+    cadence_target: float = Field(2.8, gt=0.5, le=6.0)
+    lean_weight: float = Field(0.0, ge=0.0, le=100.0)
+    lean_target_deg: float = Field(0.0, ge=-30.0, le=45.0)
+    lean_sd_weight: float = Field(0.0, ge=0.0, le=100.0)
 
     def plant_step_warning(self) -> str | None:
         """A warning when the plant step dt / substeps or its muscle substeps are coarser than the converged
@@ -111,6 +119,10 @@ class Config(_Model):
         from optim import costs
         return costs.Thresholds(d_steady_max=self.d_steady_max, min_steps=self.min_steps, t_ds_max=self.t_ds_max,
                                 v_tol=self.v_tol, limit_weight=self.limit_weight, grf_weight=self.grf_weight,
+                                cadence_weight=self.cadence_weight, cadence_target=self.cadence_target,
+                                lean_weight=self.lean_weight * 180.0 / math.pi,
+                                lean_target=math.radians(self.lean_target_deg),
+                                lean_sd_weight=self.lean_sd_weight * 180.0 / math.pi,
                                 v_wrong_max=float("inf") if self.v_wrong_max is None else self.v_wrong_max)
 
     @pydantic.field_validator("dt")

@@ -60,6 +60,13 @@ class Thresholds:
     grf_weight:   1/BW; optional ground-force term (ours, after SCONE's ReactionForceMeasure): Eq. (2a),
                   (3a) and (3b) add grf_weight x the mean normal force above 3 BW per leg over the window
                   (`Measures.grf_exc_mean`), so a hard foot strike pays for its spike. 0 (default): off.
+    cadence_weight, cadence_target: s, 1/s; optional human-cadence term (ours, docs/human_gait.md):
+                  the running branches add cadence_weight x |step_freq - cadence_target|
+                  (`Measures.step_freq`, steps per second of either leg). 0 (default): off.
+    lean_weight, lean_target, lean_sd_weight: 1/rad, rad, 1/rad; optional trunk terms (ours,
+                  docs/human_gait.md): add lean_weight x |trunk_mean - lean_target| + lean_sd_weight x
+                  trunk_sd (`Measures.trunk_mean`, `trunk_sd`: the window mean and standard deviation of
+                  the trunk pitch). 0 (default): off.
     """
 
     d_steady_max: float = 0.5
@@ -69,6 +76,11 @@ class Thresholds:
     v_wrong_max: float = float("inf")
     limit_weight: float = 0.0
     grf_weight: float = 0.0
+    cadence_weight: float = 0.0
+    cadence_target: float = 2.8
+    lean_weight: float = 0.0
+    lean_target: float = 0.0
+    lean_sd_weight: float = 0.0
 
     @property
     def constrained(self) -> bool:
@@ -205,10 +217,23 @@ def ground_force_term(m, th: Thresholds):
     return th.grf_weight * _clean(m.grf_exc_mean)
 
 
+def human_terms(m, th: Thresholds):
+    """The optional cadence and trunk terms (Thresholds.cadence_weight, lean_weight, lean_sd_weight), 0 when
+    all are off (static: no trace of them)."""
+    out = 0.0
+    if th.cadence_weight != 0.0:
+        out = out + th.cadence_weight * jnp.abs(_clean(m.step_freq) - th.cadence_target)
+    if th.lean_weight != 0.0:
+        out = out + th.lean_weight * jnp.abs(_clean(m.trunk_mean) - th.lean_target)
+    if th.lean_sd_weight != 0.0:
+        out = out + th.lean_sd_weight * _clean(m.trunk_sd)
+    return out
+
+
 def optional_terms(m, th: Thresholds):
-    """The optional terms of a running branch, (2a), (3a) and (3b): joint stops and ground force (0, and
-    not traced, when both weights are 0: the paper's cost)."""
-    return joint_stop_term(m, th) + ground_force_term(m, th)
+    """The optional terms of a running branch, (2a), (3a) and (3b): joint stops, ground force, cadence and
+    trunk (0, and not traced, when every weight is 0: the paper's cost)."""
+    return joint_stop_term(m, th) + ground_force_term(m, th) + human_terms(m, th)
 
 
 def J_w(m, sc, th: Thresholds = Thresholds()):
