@@ -37,8 +37,8 @@ class ConfigError(ValueError):
 
     def __init__(self, source: str | Path, problems: Sequence[tuple[str, str]]):
         self.source, self.problems = str(source), list(problems)
-        lines = [f"  {k or '<top level>'}: {m}" for k, m in self.problems]
-        super().__init__(f"invalid config {self.source}:\n" + "\n".join(lines))
+        # one line per problem, each naming the file and the key (a reader may see only one line)
+        super().__init__("\n".join(f"invalid config {self.source}: {k or '<top level>'}: {m}" for k, m in self.problems))
 
 
 class Config(_Model):
@@ -323,7 +323,9 @@ def _problems(e: pydantic.ValidationError, model: type[BaseModel] = None) -> lis
         elif x["type"] not in ("value_error", "missing") and "input" in x:
             msg = f"{msg} (got {x['input']!r})"
         out.append((key, msg))
-    return out
+    # a container's own complaint that follows from a bad item (v_tgt = [nan]: "at least 1 item after
+    # validation") is not a second problem
+    return [(k, m) for k, m in out if not any(o.startswith(f"{k}.") for o, _ in out if k)]
 
 
 def _non_json(x: Any, key: str = "") -> list[tuple[str, str, Any]]:
@@ -372,6 +374,8 @@ def load(name_or_path: str | Path) -> Config:
     path = find(name_or_path)
     try:
         data = tomllib.loads(path.read_text())
+    except UnicodeDecodeError as e:
+        raise ConfigError(path, [("", f"not a text (UTF-8) TOML file: byte {e.start} is {e.object[e.start:e.start + 1]!r}")]) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(path, [("", f"TOML syntax error: {e}")]) from None
     return validate(data, path)
