@@ -17,13 +17,13 @@ import argparse
 import os
 import sys
 
-from experiments import config as config_mod
-from experiments import plots, replay, results, robustness_cli, run, video
-from experiments.config import ConfigError
-from experiments.run import UsageError
+from experiments import robustness_cli
 
+# jax, mujoco and the runs are imported inside the commands that need them: `--help` and a usage error
+# answer in a fraction of a second instead of after seconds of imports (tests/test_readme.py holds it)
 EXIT_INTERRUPTED = 130  # the shell's status for a stop by SIGINT
-
+# (module, class) of the errors that mean bad input: the message alone, exit status 2
+USAGE_ERRORS = (("experiments.run", "UsageError"), ("experiments.config", "ConfigError"))
 
 
 def _err(msg: str) -> None:
@@ -32,6 +32,7 @@ def _err(msg: str) -> None:
 
 # ---------------------------------------------------------------- run
 def cmd_run(args) -> int:
+    from experiments import run
     return run.run(run.RunArgs(config=args.config, out=args.out, resume=args.resume, overwrite=args.overwrite,
                                generations=args.generations, population=args.population, devices=args.devices,
                                max_minutes=args.max_minutes))
@@ -39,6 +40,7 @@ def cmd_run(args) -> int:
 
 # ---------------------------------------------------------------- replay
 def cmd_replay(args) -> int:
+    from experiments import replay, results, video
     if args.video:  # the headless OpenGL backend, before the replay builds anything
         video.setup_gl()
     for line in replay.replay(args.result, args.member):
@@ -50,11 +52,13 @@ def cmd_replay(args) -> int:
 
 # ---------------------------------------------------------------- plot
 def cmd_plot(args) -> int:
+    from experiments import plots
     return plots.cli_plot(args)
 
 
 # ---------------------------------------------------------------- list
 def cmd_list(args) -> int:
+    from experiments import config as config_mod
     rows = config_mod.describe()
     width = max((len(n) for n, _ in rows), default=0)
     for n, d in rows:
@@ -108,20 +112,27 @@ def main(argv: list[str] | None = None) -> int:
         _err("interrupted; the files of the last finished generation are in place and `--resume` continues "
              "from the last checkpoint")
         return EXIT_INTERRUPTED
-    except UsageError as e:
-        _err(str(e))
-        return 2
-    except ConfigError as e:
-        _err(str(e))
-        return 2
-    except PermissionError as e:
-        _err(f"cannot write {e.filename}: {e.strerror}")
-        return 2
-    except (ValueError, FileNotFoundError, NotImplementedError) as e:  # bad input files, bounds, env gaps
-        if os.environ.get("NEUROMECH_DEBUG"):
+    except Exception as e:  # noqa: BLE001  (bad input gets one line; anything else is a bug: its traceback)
+        status = _bad_input(e)
+        if status is None:
             raise
+        return status
+
+
+def _bad_input(e: Exception) -> int | None:
+    """Exit status 2 after a one-line message when `e` is bad input (a refused run, an invalid config, an
+    unwritable folder, a bad input file or bound, an environment gap); None for any other exception. The
+    usage errors are looked up among the imported modules: a module not imported raised none."""
+    usage = tuple(getattr(sys.modules[m], c) for m, c in USAGE_ERRORS if m in sys.modules)
+    if isinstance(e, usage):
+        _err(str(e))
+    elif isinstance(e, PermissionError):
+        _err(f"cannot write {e.filename}: {e.strerror}")
+    elif isinstance(e, (ValueError, FileNotFoundError, NotImplementedError)) and not os.environ.get("NEUROMECH_DEBUG"):
         _err(f"{type(e).__name__}: {e}  (NEUROMECH_DEBUG=1 shows the traceback)")
-        return 2
+    else:
+        return None
+    return 2
 
 
 if __name__ == "__main__":
