@@ -7,7 +7,7 @@ segment. This script times both at the same batch and number of steps, in one pr
 between them (RESULTS.md: ~5 us per env-step in the bench, 12-15 us in the searches' wall times) is
 attributed to what differs, not guessed.
 
-    python benchmarks/bench_search.py --configs K_search_ladder,w_3ms_rough --population 32 --steps 1000
+    python benchmarks/bench_search.py --configs K_search,w_3ms_rough --population 32 --steps 1000
     python benchmarks/bench_search.py --configs K_search --population 32 --nested --no-bare --repeats 5
 
 `--nested` also times, in the same process and on the same columns and w, the layout `evaluate` had
@@ -112,7 +112,7 @@ def bench_bare(batch: int, steps: int, repeats: int, backend: str, dt: float) ->
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--configs", default="K_search_ladder,w_3ms_rough")
+    p.add_argument("--configs", default="K_search,w_3ms_rough")
     p.add_argument("--population", type=int, default=32)
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)

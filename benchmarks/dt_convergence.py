@@ -7,8 +7,8 @@ stance, vertical impulse per stride over body weight times stride time, C_E and 
 column is compared with the finest dt (the reference); the default dt of the model is the largest
 whose measures all lie within TOL of it.
 
-    python benchmarks/dt_convergence.py results/w_3ms_stage1/best_w.json --v 3.0 --t 10 --md out.md
-    python benchmarks/dt_convergence.py results/w_3ms_rough/best_w.json --rows 0.5:1:1,0.5:1:8,0.125:1:8
+    python benchmarks/dt_convergence.py results/paper/staging/best_w.json --v 3.0 --t 10 --md out.md
+    python benchmarks/dt_convergence.py results/paper/runner_3ms/best_w.json --rows 0.5:1:1,0.5:1:8,0.125:1:8
 
 --rows lists dt_ms:plant_substeps:muscle_substeps in the table's order; the last row is the reference.
 """

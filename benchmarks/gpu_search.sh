@@ -9,9 +9,9 @@ run() { local cfg=$1 out=$2 min=$3; shift 3
   timeout $(( min * 60 + 90 )) python3 -m experiments.cli run "$cfg" --out "$out" --max-minutes "$min" \
     --population "$POP" "$@" 2>&1 | grep -v "Failed to import" > "$OUT/$cfg.log"
   echo "$cfg rc=${PIPESTATUS[0]}"; tail -n 4 "$OUT/$cfg.log"; }
-rm -rf results/w_3ms_stage1
-run w_3ms_stage1 results/w_3ms_stage1 "$S1"
-tar czf "$OUT/w_3ms_stage1.tgz" results/w_3ms_stage1
+rm -rf results/paper/staging
+run w_3ms_stage1 results/paper/staging "$S1"
+tar czf "$OUT/w_3ms_stage1.tgz" results/paper/staging
 run w_3ms_rough results/w_3ms_rough_gpu "$RO"
 tar czf "$OUT/w_3ms_rough.tgz" results/w_3ms_rough_gpu
 B=benchmarks/bench_step.py

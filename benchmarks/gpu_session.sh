@@ -2,7 +2,7 @@
 # One device command: the GPU benchmark rows (benchmarks/gpu_bench.sh, BENCH=0 skips them), then a
 # checkpointed slice of a search (SEARCH=config, default the 26-speed w sweep), packed into $OUT as soon as the search stops so it comes
 # back even if a later stage is cut. At most 8 files come back, so the benchmark JSONs travel as bench.tgz.
-# Usage (on the device, repo root, carrying .whl and, if present, .jax_cache_gpu and results/w_sweep):
+# Usage (on the device, repo root, carrying .whl and, if present, .jax_cache_gpu and results/paper/w_sweep):
 #   bash benchmarks/gpu_session.sh [w_sweep_minutes (default 3; 0 = none)]
 # RESUME=1 continues a carried results/<name> (checkpoints; a search with no checkpoint starts afresh);
 # OVERWRITE=1 replaces it; POP=n sets the population; OUTNAME=name writes results/name (one search only).

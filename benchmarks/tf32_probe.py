@@ -7,8 +7,9 @@ the TF32 plant. This probe replays a result on the CPU either as it is (float32)
 every float32 dot_general is lowered with its operands rounded to TF32 (round to nearest even), whatever
 precision it asks for. It prints the mean pelvis speed over windows of the run and whether it fell.
 
-    python benchmarks/tf32_probe.py results/K_search --v 2.4 --seed 0            # float32
-    python benchmarks/tf32_probe.py results/K_search --v 2.4 --seed 0 --tf32     # the old GPU plant
+    python benchmarks/tf32_probe.py RESULT --v 2.4 --seed 0            # float32 (RESULT: a K result, e.g. results/paper/K;
+                                                                    # the TF32 K_search of 2026-12-17 is in commit 85ad9b1)
+    python benchmarks/tf32_probe.py RESULT --v 2.4 --seed 0 --tf32     # the old GPU plant
 
 The emulation rounds every dot; a GPU rounds the ones its GEMM kernels take (not necessarily all of them),
 so the emulated plant brackets the old GPU plant rather than equalling it bit for bit.

@@ -1,7 +1,7 @@
 """A stored result as a Python object: build a scenario, record a rollout, read the trajectory.
 
     from experiments.api import load_result
-    res = load_result("results/w_3ms_rough")
+    res = load_result("results/paper/runner_3ms")
     traj = res.record(res.scenario(v_tgt=3.2, t_end=10.0, rough_seed=0), stride=10)
     traj.phi    # (n, 2, 3) rad inner joint angles [hip, knee, ankle] per leg (right, left)
     traj.grf    # (n, 2, 2) N ground force per foot [F_t, F_n]

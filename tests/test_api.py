@@ -25,7 +25,7 @@ def test_the_readme_api_example_runs_and_reads_joint_angles_and_ground_forces(mo
 
 def test_a_scenario_follows_the_results_own_settings():
     from experiments.api import load_result
-    res = load_result(ROOT / "results" / "w_3ms_rough")
+    res = load_result(ROOT / "results" / "paper" / "runner_3ms")
     spec = res.scenario(v_tgt=[2.8, 3.4], t_end=12.0, seg_start=[0.0, 6.0])
     assert spec.v_tgt == (2.8, 3.4) and spec.seg_start == (0.0, 6.0) and spec.settle == res.cfg.settle
     assert spec.v_start == res.cfg.start_speed_for(spec.v_tgt) and spec.rough_seed is None

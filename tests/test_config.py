@@ -232,7 +232,7 @@ def test_configs_are_frozen():
 
 def test_resolved_makes_init_paths_absolute(tmp_path):
     cfg = config.load("w_sweep").resolved(tmp_path)
-    assert cfg.init.w_sweep == tuple(str((tmp_path / p).resolve()) for p in ("results/w_3ms_rough", "results/w_ladder_a"))
+    assert cfg.init.w_sweep == tuple(str((tmp_path / p).resolve()) for p in ("results/paper/runner_3ms",))
     assert Config.model_validate_json(cfg.model_dump_json()) == cfg  # what config.resolved.json holds
     pooled = config.validate({**config.load("K_search").model_dump(), "init": {"w_sweep": ["a", "b"]}}, "x")
     assert pooled.resolved(tmp_path).init.w_sweep == (str(tmp_path / "a"), str(tmp_path / "b"))

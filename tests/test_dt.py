@@ -12,7 +12,7 @@ from envs import physics, rollout, scenario, step as st
 from experiments import config
 from neuromech import wparams
 
-GAIT = pathlib.Path(__file__).resolve().parent.parent / "results" / "w_3ms_stage1" / "best_w.json"
+GAIT = pathlib.Path(__file__).resolve().parent.parent / "results" / "paper" / "staging" / "best_w.json"
 T = 1.0  # s: three steps of running, short enough that the runs have not parted chaotically
 
 

@@ -4,7 +4,7 @@
 differ between them, and a committed gait has to run on every host, not on the bits of one. The
 perturbations are new terrain seeds (the search used 0-2), start speeds 3 % off, start joint angles
 1 degree off, and flat ground; if a change to the model (muscles, contact, controller, delays,
-measures) breaks the gait of `results/w_3ms_rough`, this fails.
+measures) breaks the gait of `results/paper/runner_3ms`, this fails.
 """
 import pathlib
 
@@ -19,7 +19,7 @@ from optim import costs
 
 pytestmark = pytest.mark.isa
 
-RESULT = pathlib.Path(__file__).resolve().parent.parent / "results" / "w_3ms_rough" / "best_w.json"
+RESULT = pathlib.Path(__file__).resolve().parent.parent / "results" / "paper" / "runner_3ms" / "best_w.json"
 V_TGT = 3.0
 V_TOL = 0.1  # m/s of v_avg over [4, 10] s
 T_END, SETTLE = 10.0, 4.0

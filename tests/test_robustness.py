@@ -22,7 +22,7 @@ def test_push_configs_validate_and_their_push_reaches_the_scenario():
     from envs import scenario
     for name, f in (("push_acc", 80.0), ("push_dec", -80.0)):
         cfg = config.load(name)
-        assert cfg.search == "K" and cfg.generations == 0 and cfg.init.K.endswith("results/K_search_f32c/best_K.json")
+        assert cfg.search == "K" and cfg.generations == 0 and cfg.init.K.endswith("results/paper/K/best_K.json")
         specs, = cfg.scenario_specs()  # the K search's three courses, each with the same push
         assert [s.label for s in specs] == [f"{name[5:]}_seed{k}" for k in range(3)]
         for spec in specs:
@@ -247,7 +247,7 @@ def test_a_bad_refinement_is_refused_before_the_calibration_runs(monkeypatch, ca
     def no_calibration(*a, **k):
         raise AssertionError("the calibration ran before the refinement's config was checked")
     monkeypatch.setattr(policies, "env_speed_evaluator", no_calibration)
-    args = cli.parser().parse_args(["speedmap", str(ROOT / "results" / "K_search_ladder"), "--refine-generations", "2",
+    args = cli.parser().parse_args(["speedmap", str(ROOT / "results" / "paper" / "K"), "--refine-generations", "2",
                                     "--hold-speeds", "3.0,3.0"])
     with pytest.raises(config.ConfigError, match="distinct"):
         args.func(args)
@@ -281,7 +281,7 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
     res = tmp_path / "K1"
     res.mkdir()
     for f in ("config.resolved.json", "best_K.json"):
-        (res / f).write_text((ROOT / "results" / "K_search_f32c" / f).read_text())
+        (res / f).write_text((ROOT / "results" / "paper" / "K" / f).read_text())
     cfg = config.validate(json.loads((res / "config.resolved.json").read_text()), "<t>")
     assert cfg.search == "K" and [s.label for s in cfg.schedule] == ["acc", "dec"]
     # the condition's courses replace the search's: unseen seeds, their height bound, dt

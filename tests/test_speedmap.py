@@ -202,10 +202,10 @@ def test_steady_speed_accepts_only_steady_runs_or_with_running_also_unsteady_upr
 
 def test_refining_a_refined_result_replaces_its_hold_schedules_instead_of_stacking_them():
     from experiments import config, policies
-    cfg = config.load("K_search_ladder")
+    cfg = config.load("K_search")
     once = policies.refine_config(cfg, (2.4, 3.0, 3.6), population=16, generations=4)
     twice = policies.refine_config(once, (2.2, 3.8), population=16, generations=4)
     labels = [s.label for s in twice.schedule]
     assert labels == ["acc", "dec", "hold2.20", "hold3.80"]
     assert [s.v_tgt for s in twice.schedule[2:]] == [(2.2, 2.2), (3.8, 3.8)]
-    assert once.name == twice.name == "K_search_ladder_Kf"
+    assert once.name == twice.name == "K_search_Kf"

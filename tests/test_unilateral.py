@@ -17,7 +17,7 @@ from neuromech import contact, implicit, limits, muscles, planar, skeleton, terr
 from neuromech.body import DEFAULT
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-GAIT = ROOT / "results" / "w_3ms_rough" / "best_w.json"  # the committed gait of the current plant
+GAIT = ROOT / "results" / "paper" / "runner_3ms" / "best_w.json"  # the committed gait of the current plant
 FLAT = jnp.asarray(terrain.flat(), jnp.float32)
 MU = DEFAULT.contact.mu_stick
 

@@ -12,21 +12,30 @@ three, the acceleration on one (the other two fall just after the switch).
     python experiments/seeds/make_K_f32_through.py
 """
 import json
+import subprocess
 from pathlib import Path
 
 from neuromech import wparams
 from optim import maps
 
 ROOT = Path(__file__).resolve().parents[2]
-SRC = ROOT / "results" / "K_search_f32" / "best_K.json"
+SRC = "results/K_search_f32/best_K.json"
+# the superseded K searches this reads left the tree; commit 85ad9b1ffbdc still holds them
+HISTORY = "85ad9b1ffbdc565751f38794610263d6341c2bbb"
+
+
+def from_history(rel: str) -> dict:
+    """A committed result file as it was at HISTORY (`git show`), e.g. results/K_search_f32/best_K.json."""
+    out = subprocess.run(["git", "show", f"{HISTORY}:{rel}"], cwd=ROOT, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
 OUT = Path(__file__).resolve().parent / "K_f32_through.json"
 SPEEDS, COMMANDS = (2.4, 3.9), (2.44, 4.164)  # m/s
 
 if __name__ == "__main__":
     names = tuple(wparams.NAMES)
-    src = json.loads(SRC.read_text())
+    src = from_history(SRC)
     pol = maps.k_through(maps.k_from_dict(src, maps.WSpace.from_wparams(), names), SPEEDS, COMMANDS)
-    meta = {"from": str(SRC.relative_to(ROOT)), "speeds": SPEEDS, "commands": COMMANDS,
+    meta = {"from": SRC, "speeds": SPEEDS, "commands": COMMANDS,
             "made_by": "experiments/seeds/make_K_f32_through.py"}
     OUT.write_text(json.dumps({**maps.k_to_dict(pol, names), "meta": meta}, indent=2) + "\n")
     print(f"wrote {OUT}")

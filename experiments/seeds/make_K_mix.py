@@ -15,6 +15,7 @@ K_search_f32's w at 2.43 the acceleration falls at the switch on two of the ten 
     python experiments/seeds/make_K_mix.py
 """
 import json
+import subprocess
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -24,7 +25,15 @@ from neuromech import wparams
 from optim import maps
 
 ROOT = Path(__file__).resolve().parents[2]
-LOW, HIGH = ROOT / "results" / "K_search_f32" / "best_K.json", ROOT / "results" / "K_search_f32b" / "best_K.json"
+LOW, HIGH = "results/K_search_f32/best_K.json", "results/K_search_f32b/best_K.json"
+# the superseded K searches this reads left the tree; commit 85ad9b1ffbdc still holds them
+HISTORY = "85ad9b1ffbdc565751f38794610263d6341c2bbb"
+
+
+def from_history(rel: str) -> dict:
+    """A committed result file as it was at HISTORY (`git show`), e.g. results/K_search_f32/best_K.json."""
+    out = subprocess.run(["git", "show", f"{HISTORY}:{rel}"], cwd=ROOT, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
 OUT = Path(__file__).resolve().parent / "K_mix.json"
 SPEEDS = (2.4, 3.9)  # m/s
 LOW_COMMAND = 2.46  # m/s, the command K_search_f32 is read at for the 2.4 m/s end
@@ -32,10 +41,10 @@ V_REF = 3.15  # m/s, as in the K configs
 
 if __name__ == "__main__":
     names, space = tuple(wparams.NAMES), maps.WSpace.from_wparams()
-    ends = [maps.k_from_dict(json.loads(p.read_text()), space, names) for p in (LOW, HIGH)]
+    ends = [maps.k_from_dict(from_history(p), space, names) for p in (LOW, HIGH)]
     ws = [np.asarray(k.w(jnp.float32(v))) for k, v in zip(ends, (LOW_COMMAND, SPEEDS[1]))]
     pol = maps.k_from_w(space, SPEEDS, ws, V_REF)
-    meta = {"low": str(LOW.relative_to(ROOT)), "high": str(HIGH.relative_to(ROOT)), "speeds": SPEEDS, "low_command": LOW_COMMAND,
+    meta = {"low": LOW, "high": HIGH, "speeds": SPEEDS, "low_command": LOW_COMMAND,
             "made_by": "experiments/seeds/make_K_mix.py"}
     OUT.write_text(json.dumps({**maps.k_to_dict(pol, names), "meta": meta}, indent=2) + "\n")
     print(f"wrote {OUT}")
