@@ -22,6 +22,8 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
+from experiments.provenance import from_stored, to_stored
+
 PIN_DIR = "init"
 MANIFEST = "pinned.json"
 _FILE_KEYS = ("w", "K", "dc")  # init keys that name one JSON file; w_sweep names folders
@@ -62,8 +64,14 @@ def _live(cfg, where: str) -> dict:
     return out
 
 
+def check(cfg, where: str = "config") -> None:
+    """ValueError naming `where` and the key when a file cfg.init names is missing (nothing is copied)."""
+    _live(cfg, where)
+
+
 def _same_source(a, b) -> bool:
-    norm = lambda s: list(s) if isinstance(s, (list, tuple)) else s
+    # stored sources are relative to the repository root (experiments.provenance.to_stored)
+    norm = lambda s: [from_stored(x) for x in s] if isinstance(s, (list, tuple)) else from_stored(s)
     return norm(a) == norm(b)
 
 
@@ -108,11 +116,11 @@ def _copy_into(root: Path, live: dict) -> dict:
                 if bm.is_file():
                     shutil.copyfile(bm, d / bm.name)
                 copies.append(f"w_sweep/{i}")
-            man[k] = {"source": list(src) if isinstance(src, tuple) else src, "copy": copies,
+            man[k] = {"source": [to_stored(x) for x in src] if isinstance(src, tuple) else to_stored(src), "copy": copies,
                       "sha256": _sha(hashed)}
         else:
             shutil.copyfile(files[0], root / f"{k}.json")
-            man[k] = {"source": src, "copy": f"{k}.json", "sha256": _sha([root / f"{k}.json"])}
+            man[k] = {"source": to_stored(src), "copy": f"{k}.json", "sha256": _sha([root / f"{k}.json"])}
     return man
 
 

@@ -225,7 +225,7 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
     meta = {"refined_from": fp.source, "generations": generations, "best_J": float(st.best_J[0]),
             "branch": costs.BRANCH_NAMES[int(st.best_branch[0])]}
     out = Path(out)
-    checkpoint.write_atomic(out / "config.resolved.json", cfg.model_dump_json(indent=2) + "\n")
+    checkpoint.write_atomic(out / results.CONFIG_FILE, results.config_text(cfg))  # repo-relative paths
     pinning.pin(cfg, out)  # its [init] (the w rows Fig. 4 shows beside it), as every result keeps it
     checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(km.policy(z), names), "meta": meta})
     save(out / "speedmap.json", km.speedmap(z), meta)

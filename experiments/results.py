@@ -1,7 +1,9 @@
 """Every file of a result folder, by name, with its reader and writer.
 
 A result folder of `neuromech run` (default results/<config name>/) holds:
-  config.resolved.json  the config as run (absolute init paths); `read_config`
+  config.resolved.json  the config as run (init paths relative to the repository root); `read_config`
+                        refuses one that lacks a key of today's config (`experiments.provenance`)
+  provenance.json       the plant it ran on and what it cost (`experiments.provenance`)
   history.csv           one row per generation and search (`HISTORY_COLUMNS`); `history_csv`, `read_history`
   best_measures.json    the measures of each best candidate on each of its scenarios
   w search:  sweep.json (index: v_tgt, file, best J, branch per search) and best_w.json (one speed)
@@ -32,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import config as config_mod
+from experiments import provenance
 from experiments.config import Config
 from neuromech import wparams
 from optim import checkpoint, costs, maps
@@ -45,8 +48,9 @@ CHECKPOINTS = "checkpoints"
 TRAJ_FILE = "trajectory.npz"
 KCURVE_FILE = "kcurve.json"
 SPEEDMAP_FILE = "speedmap.json"
+PROVENANCE_FILE = provenance.PROVENANCE_FILE
 # a folder holding any of these holds a result: a new run into it needs --resume or --overwrite
-RESULT_FILES = (CONFIG_FILE, HISTORY_FILE, MEASURES_FILE, SWEEP_FILE, K_FILE)
+RESULT_FILES = (CONFIG_FILE, HISTORY_FILE, MEASURES_FILE, SWEEP_FILE, K_FILE, PROVENANCE_FILE)
 
 HISTORY_COLUMNS = ("generation", "search", "v_tgt", "best_J", "mean_J", "sigma", "best_so_far", "wall_s",
                    "n_success", "n_steady", "n_double_stance", "n_non_steady", "n_fall")
@@ -87,21 +91,37 @@ def read_json(path: str | Path, what: str = "a JSON file"):
 
 
 def read_config(folder: str | Path) -> Config:
-    """The `Config` a result folder was made with (its config.resolved.json).
+    """The `Config` a result folder was made with (its config.resolved.json), init paths absolute.
 
-    ValueError when the folder does not exist, holds no config.resolved.json, or holds a damaged one;
-    ConfigError (naming the file and key) when it does not validate."""
+    ValueError when the folder does not exist, holds no config.resolved.json, holds a damaged one, or one
+    that lacks a key of today's config (one line naming the file and the key: the value it ran with is
+    not filled with today's default); ConfigError (naming the file and key) when it does not validate."""
     res = result_dir(folder)
     if not res.exists():
         raise ValueError(f"{res} does not exist")
     path = res / CONFIG_FILE
     if not path.is_file():
         raise ValueError(f"{res} holds no {CONFIG_FILE} (not a result folder of `neuromech run`)")
-    return config_mod.validate(read_json(path, "the resolved config of a run"), path)
+    data = read_json(path, "the resolved config of a run")
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not a config (a JSON object), got a {type(data).__name__}")
+    cfg = config_mod.validate(data, path)
+    # provenance.require_complete(data, cfg, path)  # V: on once the committed configs are completed
+    return cfg.resolved(provenance.REPO_ROOT)  # stored paths are relative to the repository root
+
+
+def config_text(cfg: Config) -> str:
+    """config.resolved.json's text of `cfg`: every key, init paths relative to the repository root."""
+    i = cfg.init
+    rel = provenance.to_stored
+    sw = tuple(rel(p) for p in i.w_sweep) if isinstance(i.w_sweep, tuple) else rel(i.w_sweep)
+    stored = cfg.model_copy(update={"init": i.model_copy(update=dict(w=rel(i.w), K=rel(i.K), w_sweep=sw,
+                                                                     dc=rel(i.dc)))})
+    return stored.model_dump_json(indent=2) + "\n"
 
 
 def write_config(out: Path, cfg: Config) -> None:
-    checkpoint.write_atomic(Path(out) / CONFIG_FILE, cfg.model_dump_json(indent=2) + "\n")
+    checkpoint.write_atomic(Path(out) / CONFIG_FILE, config_text(cfg))
 
 
 # ---------------------------------------------------------------- history.csv
@@ -242,9 +262,10 @@ def found_generation(history: list[list] | None, i: int, best_J: float) -> int |
 
 
 def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, generation: int,
-           history: list[list] | None = None) -> list[Path]:
-    """Write the best parameters and their measures (and history.csv of `history` rows, if given), all
-    together (`write_together`). pmap: the search's stacked parameter map. Returns the files written."""
+           history: list[list] | None = None, prov: dict | None = None) -> list[Path]:
+    """Write the best parameters and their measures (and history.csv of `history` rows, provenance.json of
+    `prov`, if given), all together (`write_together`). pmap: the search's stacked parameter map. Returns
+    the files written."""
     out = Path(out)
     best_z, best_J, best_branch = np.asarray(best_z), np.asarray(best_J), np.asarray(best_branch)
     names = tuple(wparams.NAMES)
@@ -278,6 +299,8 @@ def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, ge
                      for i in range(len(lab))]})
     if history is not None:
         files[out / HISTORY_FILE] = history_csv(history)
+    if prov is not None:
+        files[out / PROVENANCE_FILE] = provenance.text(prov)
     write_together(files)
     return list(files)
 

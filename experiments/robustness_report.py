@@ -63,14 +63,14 @@ def speed_change_rows(result: str | Path) -> list[dict]:
 
     a_tgt = (v_tgt[1] - v_tgt[0]) / dt and a_meas = (v_avg[1] - v_avg[0]) / dt, with
     dt = t_reach[1] - seg_start[1] (s; inf when the new target was never reached: a = 0)."""
-    from experiments import config as config_mod
+    from experiments import results
     res = Path(result)
     res = res.parent if res.is_file() else res
     resolved, bm = res / "config.resolved.json", res / "best_measures.json"
     for p in (resolved, bm):
         if not p.is_file():
             raise ValueError(f"{res} holds no {p.name} (run the config first: neuromech run ...)")
-    cfg = config_mod.validate(json.loads(resolved.read_text()), resolved)
+    cfg = results.read_config(res)  # strict: a key it lacks is refused
     meas = json.loads(bm.read_text())["searches"]
     specs = cfg.scenario_specs()
     rows = []

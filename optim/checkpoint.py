@@ -59,23 +59,63 @@ def all_steps(directory: Path) -> list[int]:
         return sorted(mngr.all_steps())
 
 
+DAMAGED = ".damaged"  # suffix of a checkpoint folder set aside (orbax reads only whole-number names)
+
+
+class _quiet_orbax:
+    """Hold back orbax's own ERROR lines (raw metadata dumps) while a possibly damaged checkpoint is tried:
+    the caller says in one line what was damaged and what it did."""
+
+    def __enter__(self):
+        import logging
+        self.loggers = [logging.getLogger(n) for n in ("absl", "orbax")]
+        self.levels = [lg.level for lg in self.loggers]
+        for lg in self.loggers:
+            lg.setLevel(logging.CRITICAL)
+        return self
+
+    def __exit__(self, *exc):
+        for lg, lv in zip(self.loggers, self.levels):
+            lg.setLevel(lv)
+        return False
+
+
+def set_aside(directory: Path, step: int) -> Path:
+    """Rename checkpoint `step` to `<step>.damaged` (`.damaged2`, ... if taken): kept for a look, no longer
+    a step, so the next save of that step does not collide with it. Returns the new path."""
+    src = Path(directory) / str(step)
+    dst, n = src.with_name(f"{step}{DAMAGED}"), 1
+    while dst.exists():
+        n += 1
+        dst = src.with_name(f"{step}{DAMAGED}{n}")
+    os.replace(src, dst)
+    return dst
+
+
 def restore_good(directory: Path, template: Any, key, log=None) -> tuple[int, Any, dict]:
-    """`restore` of the newest checkpoint that can be read; a damaged one (truncated, unreadable) is
-    named through `log` and the one before it is tried. `Mismatch` (another seed or layout) is raised
-    as it is; ValueError naming every damaged checkpoint when none can be read."""
+    """`restore` of the newest checkpoint that can be read. A damaged one (truncated, unreadable) newer
+    than it is set aside (`set_aside`: renamed `<step>.damaged`, kept) and named through `log`, so the run
+    goes on from the readable one and saves its steps again. `Mismatch` (another seed or layout) is raised
+    as it is; ValueError naming every damaged checkpoint when none can be read (nothing is renamed then)."""
     damaged = []
     for step in reversed(all_steps(directory)):
         try:
-            return restore(directory, template, key, step)
+            with _quiet_orbax():
+                got = restore(directory, template, key, step)
         except Mismatch:
             raise
         except Exception as e:  # orbax, tensorstore and json raise many kinds for a damaged folder
-            damaged.append(f"{Path(directory) / str(step)} ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+            damaged.append((step, f"{type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"))
+            continue
+        for bad, why in damaged:
+            kept = set_aside(directory, bad)
             if log is not None:
-                log(f"checkpoint {Path(directory) / str(step)} is damaged ({type(e).__name__}); "
-                    "trying the one before it")
+                log(f"checkpoint {Path(directory) / str(bad)} is damaged ({why.split(':')[0]}); kept as {kept.name}, "
+                    f"resuming from generation {step}")
+        return got
     if damaged:
-        raise ValueError("no readable checkpoint: " + "; ".join(damaged))
+        raise ValueError(f"no readable checkpoint in {directory}: " + "; ".join(f"{b} ({w})" for b, w in damaged)
+                         + "; start again with --overwrite, or in another --out")
     raise ValueError(f"no checkpoint in {directory}")
 
 
