@@ -123,6 +123,7 @@ class Trajectory:
     tau: jnp.ndarray  # (n, 2, 3) N m muscle joint torques on the inner angles
     tau_lim: jnp.ndarray  # (n, 2, 3) N m passive joint-stop torques on the inner angles (applied last step)
     grf: jnp.ndarray  # (n, 2, 2) N foot ground force [F_t, F_n] summed over heel and ball
+    grf_pts: jnp.ndarray  # (n, 2, 2, 2) N the same per point (leg, [heel, ball], [F_t, F_n]): centres of pressure
     grf_peak: jnp.ndarray  # (n, 2) N largest F_n of each foot over the `stride` steps up to the sample
     stim: jnp.ndarray  # (n, 2, 9) stimulation reaching the muscles
     act: jnp.ndarray  # (n, 2, 9)
@@ -143,7 +144,7 @@ def _sample(ec: step_mod.EnvConsts, sc: Scenario, s: step_mod.EnvState, grf_peak
     tau = muscles.joint_torques(ec.phys.mtu, sd.phi, sd.mus_out.f_mtu)
     t = s.t.astype(ps.qpos.dtype) * ec.dt
     return Trajectory(t=t, qpos=ps.qpos, qvel=ps.qvel, phi=sd.phi, tau=tau, tau_lim=ps.tau_lim,
-                      grf=jnp.sum(sd.grf, axis=1), grf_peak=grf_peak,
+                      grf=jnp.sum(sd.grf, axis=1), grf_pts=sd.grf, grf_peak=grf_peak,
                       stim=stim, act=ps.mus.act, f_mtu=sd.mus_out.f_mtu, vx=ps.qvel[0], v_step=s.meas.v_step,
                       v_tgt=target_speed(sc, t), phase=s.phase, done=s.done)
 
