@@ -113,3 +113,34 @@ def test_config_keys_reach_the_thresholds_in_si_units(tmp_path):
     p.write_text('name = "h"\ndescription = "x"\nsearch = "w"\nv_tgt = [3.0]\ncadence_weight = -1.0\n')
     with pytest.raises(Exception, match="cadence_weight"):
         load(p)
+
+
+# ---- the model side (experiments/human_audit.py): no rollout, the plant's numbers on a human cycle
+def test_every_tabulated_plant_number_equals_the_facts_sheet():
+    from experiments import human_audit
+    rows = human_audit.facts_identity()
+    assert len(rows) >= 90
+    assert [r["name"] for r in rows if not r["same"]] == []
+    # and the check can fail: a changed plant is caught
+    import dataclasses
+    from neuromech.body import DEFAULT
+    other = dataclasses.replace(DEFAULT, seg=dataclasses.replace(DEFAULT.seg, m_thigh=9.0))
+    assert [r["name"] for r in human_audit.facts_identity(other) if not r["same"]] == ["m_thigh"]
+
+
+def test_a_human_3_mps_ankle_passes_the_models_dorsiflexion_stop():
+    # the paper's stop (phi_a < 70 deg, 20 deg dorsiflexion, facts §1.3) against Hamner & Delp's mean ankle
+    from experiments import human_audit
+    st = human_audit.stop_contact()
+    dorsi = next(v for k, v in st.items() if k.startswith("ankle dorsiflexion"))
+    assert dorsi["share"] > 0.05 and 2.0 < dorsi["depth_deg"] < 8.0
+    assert all(v["share"] == 0.0 for k, v in st.items() if not k.startswith("ankle dorsiflexion"))
+
+
+def test_the_rf_leg_angle_map_reads_the_knee_while_the_hip_maps_read_the_hip():
+    from experiments import human_audit
+    sm = human_audit.sensor_maps()
+    rf = sm["alpha from l_RF (M6 HFL, Sw2 end)"]
+    assert rf["slope"] > 1.5 and rf["bias_max_deg"] - rf["bias_min_deg"] > 40.0
+    for k in ("phi_h from l_HFL (M10)", "phi_h from l_GLU (M10)"):
+        assert abs(sm[k]["slope"] - 1.0) < 0.02 and abs(sm[k]["bias_mean_deg"]) < 3.0
