@@ -90,6 +90,9 @@ def cli_plot(args) -> int:
     except ValueError:
         raise ValueError(f"--figs takes numbers from {list(FIGS)} separated by commas, got {args.figs!r}")
     record = True if args.record else (False if args.no_record else None)
+    from experiments import replay
+    for line in replay.plot_plan(args.result, figs, record, args.t_sim):  # before it simulates: what, how long
+        _say(line)
     out = plot_result(args.result, figs, record=record, t_sim=args.t_sim, stride=args.stride, out_dir=args.out)
     if not out:
         _say("no figure could be made from this result")

@@ -192,15 +192,40 @@ def text(prov: dict) -> str:
 
 
 # ---------------------------------------------------------------- saying which plant a command runs on
+SHORT = {CONTACT_MODEL: "one-sided contact", CONTACT_LINEARISED: "linearised contact",
+         DOT_PRECISION: "float32 dots", DOT_TF32: "TF32 dots"}
+
+
 def describe(p: dict) -> str:
     """A plant in one line: dt, substeps, muscle substeps, backend, step, contact, dots, device."""
     d = p.get("device") or {}
     dev = d.get("kind") or "?"
     if d.get("platform") == "cpu" and d.get("isa") not in (None, "native"):
         dev += f" ({d['isa']})"
+    contact, dots = p.get("contact", "?"), p.get("dot_precision", "?")
     return (f"dt {1e3 * p['dt']:g} ms, substeps {p['substeps']}, muscle_substeps {p['muscle_substeps']}, "
-            f"{p['backend']} skeleton, {p.get('step', 'jax')} step, contact {p.get('contact', '?')}, "
-            f"dots {p.get('dot_precision', '?')}, on {dev}")
+            f"{p['backend']} skeleton, {p.get('step', 'jax')} step, {SHORT.get(contact, contact)}, "
+            f"{SHORT.get(dots, dots)}, on {dev}")
+
+
+def _device_note(own: dict, here: dict) -> str:
+    """A remark when the result was found on another kind of device (rounding differs, the plant does not)."""
+    a, b = own.get("device") or {}, here.get("device") or {}
+    if not a or "not recorded" in str(a.get("kind")):
+        return "" if a.get("platform") in (None, b.get("platform")) else f" (found on {a.get('platform')})"
+    if (a.get("platform"), a.get("kind"), a.get("isa")) == (b.get("platform"), b.get("kind"), b.get("isa")):
+        return ""
+    return f" (found on {a.get('kind')}{' ' + a['isa'] if a.get('isa') not in (None, 'native') else ''}: " \
+           "another device rounds differently)"
+
+
+def stored_statement(folder: str | Path) -> str:
+    """One line for commands that print stored outcomes (`accel`): nothing is simulated; the plant they come from."""
+    prov = read(folder)
+    if prov is None:
+        return f"{to_stored(folder)}: stored outcome (nothing simulated); no {PROVENANCE_FILE}: plant unknown beyond its config"
+    rec = " (reconstructed)" if prov.get("reconstructed") else ""
+    return f"{to_stored(folder)}: stored outcome (nothing simulated), found on{rec}: {describe(prov.get('plant', {}))}"
 
 
 def differences(own: dict, here: dict) -> list[str]:
@@ -224,7 +249,4 @@ def statement(folder: str | Path, cfg, verb: str = "runs") -> str:
     rec = " (reconstructed)" if prov.get("reconstructed") else ""
     if diff:
         return f"{head}; NOT the result's own plant{rec}: " + "; ".join(diff)
-    dev = (own.get("device") or {}).get("kind")
-    same_dev = dev == (here.get("device") or {}).get("kind")
-    return f"{head}; the result's own plant{rec}" + ("" if same_dev or dev is None else
-                                                     f" (found on {dev}: another device rounds differently)")
+    return f"{head}; the result's own plant{rec}{_device_note(own, here)}"

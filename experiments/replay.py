@@ -5,14 +5,15 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import results, runner
+from experiments import provenance, results, runner
 from experiments.run import eval_population
 from optim import costs
 from optim.search import evaluate_point
 
 
 def replay(result: str | Path, member: int | None = None) -> list[str]:
-    """The replay report of a result folder (or a file in it): one line per search with J (over the whole
+    """The replay report of a result folder (or a file in it): first the plant it replays on and whether that
+    is the result's own (`experiments.provenance.statement`), then one line per search with J (over the whole
     ensemble of `[robust]`, as the search scored it), its branch and the stored best J, then one line per
     scenario with its measures; member: show only that ensemble member's scenarios.
 
@@ -29,7 +30,7 @@ def replay(result: str | Path, member: int | None = None) -> list[str]:
                              eval_population(cfg))  # the scoring batch's layout: the stored J exactly
     stored = results.read_measures(res_dir)
     lab = runner.labels(cfg)
-    lines = []
+    lines = [provenance.statement(res_dir, cfg, "replays")]
     for i in range(problem.n_search):
         was = stored.get("searches", [{}] * problem.n_search)[i].get("best_J") if stored else None
         head = f"search {i}" + (f" (v_tgt {cfg.speeds[i]:.2f} m/s)" if cfg.search == "w"
@@ -41,3 +42,57 @@ def replay(result: str | Path, member: int | None = None) -> list[str]:
                 continue
             lines.append(f"  {name}: " + ", ".join(f"{k} = {v}" for k, v in results.measures_dict(m, i, j).items()))
     return lines
+
+
+# ---------------------------------------------------------------- what `neuromech plot` will simulate
+# a recording's rough cost on a 2-core CPU: compile, then per recorded step of the whole batch. Measured
+# 2026-12-22 (2-core x86-64 CPU shared with other jobs): one 4 s rollout of results/paper/staging, 8000
+# steps, 60 s compile included; the batch of several rollouts costs less than their sum
+COMPILE_S = 30.0
+STEP_S = 3.7e-3  # s per step of one rollout
+STEP_S_MORE = 0.4e-3  # s per step for each further rollout in the batch
+
+
+def recording_estimate_s(n_rollouts: int, n_steps: int) -> float:
+    """Rough wall time (s) of recording n_rollouts rollouts of n_steps steps at once on a 2-core CPU."""
+    return COMPILE_S + n_steps * (STEP_S + STEP_S_MORE * max(0, n_rollouts - 1))
+
+
+def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None = None) -> list[str]:
+    """What `neuromech plot` will do before it does it: the plant it simulates on (and whether it is the
+    result's own), and, for each part it will simulate, what and roughly how long; [] when it simulates
+    nothing (it only reads stored recordings)."""
+    from experiments import config as config_mod
+    from experiments import recording
+
+    res = results.result_dir(result)
+    if not (res / results.CONFIG_FILE).is_file():
+        return []
+    cfg = results.read_config(res)
+    if t_sim is not None:
+        cfg = config_mod.override(cfg, t_sim=t_sim)
+    todo = []
+    if any(f in figs for f in (3, 5, 6)) and record is not False:
+        traj = res / results.TRAJ_FILE
+        stale = True
+        if record is None and traj.is_file():
+            meta = results.meta_of(results.load_trajectory(traj))
+            stale = not ((meta.get("source_hash") in (None, recording.source_hash(res)))
+                         and meta.get("version") in recording.FRESH_VERSIONS
+                         and (t_sim is None or abs(float(meta.get("t_sim", -1)) - t_sim) < 1e-9))
+        if stale:
+            n = len(recording._pick(cfg, None, None))
+            todo.append(f"figs 3/5/6: will record {n} rollout(s) of {cfg.t_sim:g} s ({cfg.n_steps} steps), roughly "
+                        f"{recording_estimate_s(n, cfg.n_steps):.0f} s on a 2-core CPU (compile included)")
+    if 4 in figs and cfg.search != "w" and record is not False:
+        kc = res / results.KCURVE_FILE
+        fresh = kc.is_file() and record is None and \
+            results.read_json(kc).get("source_hash") == recording.source_hash(res, speedmap=True)
+        if not fresh:
+            n = len(recording.KCURVE_SPEEDS)
+            t = recording.KCURVE_T_SIM
+            todo.append(f"fig 4: will run the K policy at {n} constant commands ({t:g} s each), roughly "
+                        f"{recording_estimate_s(n, round(t / cfg.dt)):.0f} s on a 2-core CPU")
+    if not todo:
+        return []
+    return [provenance.statement(res, cfg, "plot simulates"), *todo]

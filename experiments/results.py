@@ -106,7 +106,7 @@ def read_config(folder: str | Path) -> Config:
     if not isinstance(data, dict):
         raise ValueError(f"{path}: not a config (a JSON object), got a {type(data).__name__}")
     cfg = config_mod.validate(data, path)
-    # provenance.require_complete(data, cfg, path)  # V: on once the committed configs are completed
+    provenance.require_complete(data, cfg, path)
     return cfg.resolved(provenance.REPO_ROOT)  # stored paths are relative to the repository root
 
 

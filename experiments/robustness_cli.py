@@ -158,7 +158,10 @@ def cmd_speedmap(args) -> int:
 
 
 def cmd_accel(args) -> int:
-    rows = [r for res in args.results for r in speed_change_rows(res)]
+    from experiments import provenance, results
+    rows = [r for res in args.results for r in speed_change_rows(res)]  # (reads each config strictly)
+    for res in args.results:  # what the table comes from: stored measures, and the plant they were found on
+        _say(provenance.stored_statement(results.result_dir(res)))
     print(speed_change_table(rows))
     return 0
 
