@@ -5,6 +5,7 @@
     neuromech replay RESULT [--video PATH]
     neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
     neuromech list
+    neuromech results [ROOT] [--json]
     neuromech robustness RESULT | speedmap RESULT | accel RESULT...   (docs/beyond.md)
 
 CONFIG is a name (`smoke`) or a TOML path. Outputs go to results/<name>/ (or --out): the files of
@@ -66,6 +67,13 @@ def cmd_list(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- results
+def cmd_results(args) -> int:
+    from experiments import result_table
+    print(result_table.as_json(args.root) if args.json else result_table.table(args.root))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="neuromech", description="Song & Geyer 2015 running searches (JAX/MJX)")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -100,6 +108,11 @@ def parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=cmd_plot)
     ls = sub.add_parser("list", help="the packaged configs with a one-line description")
     ls.set_defaults(func=cmd_list)
+    rs = sub.add_parser("results", help="the result folders as a table: paper item or beyond, speeds, outcome, "
+                        "provenance, generations, wall time (stored files only)")
+    rs.add_argument("root", nargs="?", default="results", help="where to look (default results/)")
+    rs.add_argument("--json", action="store_true", help="the rows as JSON")
+    rs.set_defaults(func=cmd_results)
     robustness_cli.add_commands(sub)  # beyond the paper: robustness, speedmap, accel (docs/beyond.md)
     return p
 
