@@ -4,6 +4,8 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 CONFIG  ?= smoke
+OUT     ?=
+ARGS    ?=
 
 .PHONY: run test test-x64 bench bench-quick clean video-deps
 
@@ -13,9 +15,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e ".[test]"
 	touch $(STAMP)
 
-# a second `make run` replaces the smoke result of the first; any other CONFIG refuses a folder that holds
-# a result (continue it with `neuromech run NAME --resume`)
-RUN_FLAGS = $(if $(filter smoke,$(CONFIG)),--overwrite,)
+# `make run [CONFIG=NAME|PATH] [OUT=DIR] [ARGS="--generations 3 ..."]`: a second `make run` replaces the
+# smoke result of the first; any other CONFIG, or an OUT, refuses a folder that holds a result (continue it
+# with ARGS=--resume, replace it with ARGS=--overwrite)
+RUN_FLAGS = $(if $(OUT),--out $(OUT),$(if $(filter smoke,$(CONFIG)),$(if $(findstring --resume,$(ARGS)),,--overwrite),)) $(ARGS)
 
 run: $(STAMP)
 	JAX_PLATFORMS=cpu $(BIN)/neuromech run $(CONFIG) $(RUN_FLAGS)

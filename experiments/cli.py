@@ -4,9 +4,11 @@
                          [--max-minutes M]
     neuromech replay RESULT [--video PATH]
     neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
+    neuromech export RESULT --format c3d|opensim [--speed V] [--t-sim S] [--out DIR] [--overwrite]
     neuromech list
     neuromech results [ROOT] [--json]
     neuromech robustness RESULT | speedmap RESULT | accel RESULT...   (docs/beyond.md)
+    neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--out DIR] [--report]
 
 CONFIG is a name (`smoke`) or a TOML path. Outputs go to results/<name>/ (or --out): the files of
 `experiments.results`. A folder that holds a result is refused without --resume or --overwrite. This
@@ -19,12 +21,14 @@ import os
 import sys
 
 from experiments import robustness_cli
+from experiments.paper import cli as paper_cli
 
 # jax, mujoco and the runs are imported inside the commands that need them: `--help` and a usage error
 # answer in a fraction of a second instead of after seconds of imports (tests/test_readme.py holds it)
 EXIT_INTERRUPTED = 130  # the shell's status for a stop by SIGINT
 # (module, class) of the errors that mean bad input: the message alone, exit status 2
-USAGE_ERRORS = (("experiments.run", "UsageError"), ("experiments.config", "ConfigError"))
+USAGE_ERRORS = (("experiments.run", "UsageError"), ("experiments.config", "ConfigError"),
+                ("experiments.paper.spec", "PipelineError"))
 
 
 def _err(msg: str) -> None:
@@ -33,10 +37,13 @@ def _err(msg: str) -> None:
 
 # ---------------------------------------------------------------- run
 def cmd_run(args) -> int:
-    from experiments import run
-    return run.run(run.RunArgs(config=args.config, out=args.out, resume=args.resume, overwrite=args.overwrite,
-                               generations=args.generations, population=args.population, devices=args.devices,
-                               max_minutes=args.max_minutes))
+    from experiments import run, summary
+    status = run.run(run.RunArgs(config=args.config, out=args.out, resume=args.resume, overwrite=args.overwrite,
+                                 generations=args.generations, population=args.population, devices=args.devices,
+                                 max_minutes=args.max_minutes))
+    if status == 0:  # what it found, in words, and the commands that look at it
+        print("\n".join(summary.lines(summary.run_folder(args.config, args.out))), flush=True)
+    return status
 
 
 # ---------------------------------------------------------------- replay
@@ -55,6 +62,14 @@ def cmd_replay(args) -> int:
 def cmd_plot(args) -> int:
     from experiments import plots
     return plots.cli_plot(args)
+
+
+# ---------------------------------------------------------------- export
+def cmd_export(args) -> int:
+    from experiments import export
+    export.export(args.result, args.format, out=args.out, speed=args.speed, t_sim=args.t_sim,
+                  overwrite=args.overwrite, log=lambda m: print(m, file=sys.stderr, flush=True))
+    return 0
 
 
 # ---------------------------------------------------------------- list
@@ -106,6 +121,16 @@ def parser() -> argparse.ArgumentParser:
     pl.add_argument("--stride", type=int, default=10, help="keep every N-th step when recording (default 10)")
     pl.add_argument("--out", help="write the figures (and a new recording) to this folder instead of the result folder")
     pl.set_defaults(func=cmd_plot)
+    ex = sub.add_parser("export", help="the recorded motion, ground forces and muscle activations as C3D or OpenSim "
+                        "files (docs/export.md)")
+    ex.add_argument("result", help="a result folder (or a file in it)")
+    ex.add_argument("--format", required=True, choices=("c3d", "opensim"), help="c3d: one .c3d (Mokka, Visual3D); "
+                    "opensim: .mot kinematics, .sto activations, GRF .mot + ExternalLoads .xml, .trc markers")
+    ex.add_argument("--speed", type=float, help="target speed, m/s (default the result's; a w sweep: its nearest search)")
+    ex.add_argument("--t-sim", type=float, help="record this long, s (default the config's t_sim)")
+    ex.add_argument("--out", help="output folder (default RESULT/export)")
+    ex.add_argument("--overwrite", action="store_true", help="replace export files that are there")
+    ex.set_defaults(func=cmd_export)
     ls = sub.add_parser("list", help="the packaged configs with a one-line description")
     ls.set_defaults(func=cmd_list)
     rs = sub.add_parser("results", help="the result folders as a table: paper item or beyond, speeds, outcome, "
@@ -114,6 +139,7 @@ def parser() -> argparse.ArgumentParser:
     rs.add_argument("--json", action="store_true", help="the rows as JSON")
     rs.set_defaults(func=cmd_results)
     robustness_cli.add_commands(sub)  # beyond the paper: robustness, speedmap, accel (docs/beyond.md)
+    paper_cli.add_commands(sub)  # the paper as one pipeline: reproduce (docs/REPRODUCTION.md)
     return p
 
 
