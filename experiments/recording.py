@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from experiments import pinning, results
+from experiments import pinning, provenance, results
 
 TRAJ_VERSION = 3  # 2: tau_lim (joint-stop torques), the applied ground force; 3: grf_peak
 FRESH_VERSIONS = (2, 3)  # a version-2 recording lacks only grf_peak: Fig. 3's table then reads the samples
@@ -158,7 +158,8 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
             data[f"meas_{k}"] = np.asarray(getattr(meas, k))
     meta = {"version": TRAJ_VERSION, "config": cfg.name, "search_kind": cfg.search, "dt": cfg.dt,
             "stride": stride, "t_sim": n_steps * cfg.dt, "body_mass": float(ec.body.seg.mass),
-            "source_hash": source_hash(res), "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            "source_hash": source_hash(res), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "plant": provenance.plant(cfg)}  # what it was simulated on (plot says whether it is the result's)
     data["meta"] = np.array(json.dumps(meta))
     for r, lab in enumerate(labels):
         fell = bool(data["done"][r].any())

@@ -60,8 +60,8 @@ def recording_estimate_s(n_rollouts: int, n_steps: int) -> float:
 
 def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None = None) -> list[str]:
     """What `neuromech plot` will do before it does it: the plant it simulates on (and whether it is the
-    result's own), and, for each part it will simulate, what and roughly how long; [] when it simulates
-    nothing (it only reads stored recordings)."""
+    result's own), and, for each part it will simulate, what and roughly how long; for a stored recording
+    it reads instead, the plant it was recorded on (when the recording says)."""
     from experiments import config as config_mod
     from experiments import recording
 
@@ -71,16 +71,20 @@ def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None
     cfg = results.read_config(res)
     if t_sim is not None:
         cfg = config_mod.override(cfg, t_sim=t_sim)
-    todo = []
+    todo, read = [], []
+    traj = res / results.TRAJ_FILE
+    if any(f in figs for f in (3, 5, 6)) and record is False and traj.is_file():
+        read.append(traj)
     if any(f in figs for f in (3, 5, 6)) and record is not False:
-        traj = res / results.TRAJ_FILE
         stale = True
         if record is None and traj.is_file():
             meta = results.meta_of(results.load_trajectory(traj))
             stale = not ((meta.get("source_hash") in (None, recording.source_hash(res)))
                          and meta.get("version") in recording.FRESH_VERSIONS
                          and (t_sim is None or abs(float(meta.get("t_sim", -1)) - t_sim) < 1e-9))
-        if stale:
+        if not stale:
+            read.append(traj)
+        else:
             n = len(recording._pick(cfg, None, None))
             todo.append(f"figs 3/5/6: will record {n} rollout(s) of {cfg.t_sim:g} s ({cfg.n_steps} steps), roughly "
                         f"{recording_estimate_s(n, cfg.n_steps):.0f} s on a 2-core CPU (compile included)")
@@ -93,6 +97,9 @@ def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None
             t = recording.KCURVE_T_SIM
             todo.append(f"fig 4: will run the K policy at {n} constant commands ({t:g} s each), roughly "
                         f"{recording_estimate_s(n, round(t / cfg.dt)):.0f} s on a 2-core CPU")
-    if not todo:
-        return []
-    return [provenance.statement(res, cfg, "plot simulates"), *todo]
+    lines = [provenance.statement(res, cfg, "plot simulates"), *todo] if todo else []
+    for t in read:  # a stored recording: the plant it was made on, when the recording says
+        plant = results.meta_of(results.load_trajectory(t)).get("plant")
+        lines.append(f"figs from the stored {provenance.to_stored(t)} (nothing simulated for them): "
+                     + (f"recorded on {provenance.describe(plant)}" if plant else "its plant is not recorded in it"))
+    return lines

@@ -155,3 +155,21 @@ def test_the_results_table_lists_every_committed_result(capsys):
     staging = next(ln for ln in text.splitlines() if ln.startswith("| paper/staging |"))
     assert "65 / 150" in staging and "1 muscle substeps" in staging and "reconstructed" in staging
     assert "TF32" in next(ln for ln in text.splitlines() if ln.startswith("| paper/w_sweep |"))
+
+
+def test_plot_says_before_it_starts_what_it_will_simulate_and_roughly_how_long(tmp_path):
+    from experiments import replay
+    res = tmp_path / "runner_3ms"
+    shutil.copytree(ROOT / "results" / "paper" / "runner_3ms", res)
+    plan = replay.plot_plan(res, [3], None)  # no trajectory.npz: it will record one
+    assert len(plan) == 2 and plan[0].startswith("plot simulates on: ") and "the result's own plant" in plan[0]
+    m = re.search(r"will record 1 rollout\(s\) of 10 s \(20000 steps\), roughly (\d+) s", plan[1])
+    assert m and 30 < int(m.group(1)) < 600, plan
+    from experiments import recording
+    d = results.load_trajectory(ROOT / "results" / "paper" / "figures" / "runner_3ms" / results.TRAJ_FILE)
+    d["meta"] = {**d["meta"], "source_hash": recording.source_hash(res), "plant": provenance.plant(results.read_config(res))}
+    results.save_trajectory(res / results.TRAJ_FILE, d)
+    plan = replay.plot_plan(res, [3], None)  # a current recording: nothing simulated, and it says so
+    assert len(plan) == 1 and "nothing simulated" in plan[0] and "recorded on dt 0.5 ms" in plan[0], plan
+    assert "will record" in replay.plot_plan(res, [3], True)[1]
+    assert replay.plot_plan(res, [4], None) == []  # a w result's Fig. 4 reads its stored files only
