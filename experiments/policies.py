@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -20,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import config as config_mod
-from experiments import pinning, results, runner
+from experiments import pinning, provenance, results, runner
 from optim import checkpoint, costs, maps
 from optim.search import Search
 from optim.speedmap import ACCEPT, DEFAULT_TARGETS, ConstantW, MappedPolicy, PerSpeedW, SpeedMap, load, refine_problem, save, steady_speed
@@ -218,7 +219,9 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
             log(f"[refine] gen {g + 1}/{generations} best {float(lg.best[0]):.4g} "
                 f"best-so-far {float(lg.best_so_far[0]):.4g} ({s:.0f}s)")
 
+    t0 = time.perf_counter()
     st = jax.device_get(search.run(search.init(), 0, generations, on_gen))
+    wall = time.perf_counter() - t0
     km = maps.unstack(problem.pmap, 0)
     z = jnp.asarray(st.best_z[0])
     _, names = runner.w_table()
@@ -229,4 +232,6 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
     pinning.pin(cfg, out)  # its [init] (the w rows Fig. 4 shows beside it), as every result keeps it
     checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(km.policy(z), names), "meta": meta})
     save(out / "speedmap.json", km.speedmap(z), meta)
+    checkpoint.write_atomic(out / results.PROVENANCE_FILE, provenance.text(provenance.record(  # as every result
+        out, cfg, generations=generations, wall_s=wall, process_s=wall, first_generation=0)))
     return meta
