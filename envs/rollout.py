@@ -78,7 +78,18 @@ def evaluate_fn(ec: step_mod.EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, scen: S
 
 # ec static: its arrays are compiled in as constants (EnvConsts hashes by value), as when the stored
 # results were made; scen and s0 are traced, so new columns do not recompile
-evaluate = jax.jit(evaluate_fn, static_argnames=("ec", "n_steps", "unroll"))
+evaluate_jax = jax.jit(evaluate_fn, static_argnames=("ec", "n_steps", "unroll"))
+
+
+def evaluate(ec: step_mod.EnvConsts, w: jnp.ndarray, dc: jnp.ndarray, scen: Scenario, s0: step_mod.EnvState,
+             n_steps: int, unroll: int = UNROLL) -> Measures:
+    """`evaluate_fn`, jitted, on the implementation `ec.kernel` names: "jax" (the default and the
+    definition) or "fused" (`envs.fused`: the same plant as one numba kernel per member, a host call
+    inside jit). Same arguments, same Measures (pop, n_sc)."""
+    if ec.kernel == "fused":
+        from envs import fused
+        return fused.evaluate_in_jax(ec, w, dc, scen, s0, n_steps)
+    return evaluate_jax(ec, w, dc, scen, s0, n_steps=n_steps, unroll=unroll)
 
 
 @struct.dataclass

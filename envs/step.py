@@ -74,6 +74,9 @@ class EnvConsts:
     # static: the noise is drawn only where it is on, so a noiseless run pays nothing and replays bit for
     # bit; its size and seed are per column (`Scenario.sensor_noise`, `Scenario.noise_key`)
     sensor_noise: bool = struct.field(pytree_node=False, default=False)
+    # static: which implementation `envs.rollout.evaluate` runs, "jax" (this module's step, the definition)
+    # or "fused" (the same plant as one numba kernel per member, `envs.fused`; docs/model.md, Implementations)
+    kernel: str = struct.field(pytree_node=False, default="jax")
 
     @property
     def dt(self) -> float:
@@ -95,15 +98,22 @@ class EnvConsts:
     @staticmethod
     def build(body: Body = DEFAULT, dt: float = 5e-4, energy: str = "umberger2003", add_basal: bool = False,
               dtype=jnp.float32, backend: str = "mjx", substeps: int = 1,
-              muscle_substeps: int = physics.MUSCLE_SUBSTEPS, sensor_noise: bool = False) -> "EnvConsts":
+              muscle_substeps: int = physics.MUSCLE_SUBSTEPS, sensor_noise: bool = False,
+              kernel: str = "jax") -> "EnvConsts":
         if energy not in ("umberger2003", "wang2012"):
             raise ValueError(f"energy model {energy!r} is not one of 'umberger2003', 'wang2012'")
+        if kernel not in ("jax", "fused"):
+            raise ValueError(f"kernel {kernel!r} is not one of 'jax', 'fused'")
         aff = sensors.delay_steps(body, dt)
         eff = sensors.efferent_steps(body, dt)
-        return EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps, muscle_substeps), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype),
+        ec = EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps, muscle_substeps), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype),
                          aff_steps=jnp.asarray(aff), eff_steps=jnp.asarray(eff), n_aff=delay.length_for(aff),
                          n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body,
-                         sensor_noise=bool(sensor_noise))
+                         sensor_noise=bool(sensor_noise), kernel=kernel)
+        if kernel == "fused":  # refuse here, with the reason, what the kernel does not implement
+            from envs.fused import host
+            host.check(ec)
+        return ec
 
 
 @struct.dataclass

@@ -54,8 +54,9 @@ class Config(_Model):
     seed: int = Field(0, ge=0, lt=2**31)
     dt: float = Field(5e-4, gt=0.0, le=5e-4)  # s; a divisor of 0.5 ms (the `_dt` check)
     # skeleton dynamics: MJX, or the planar Lagrangian of neuromech/planar.py (the same model to
-    # 1e-13; fewer kernels per step, see benchmarks/NOTES.md)
-    backend: Literal["mjx", "planar"] = "mjx"
+    # 1e-13; fewer kernels per step, see benchmarks/NOTES.md); "fused": the planar skeleton's whole step as one
+    # numba kernel per member (envs/fused, docs/model.md "Implementations"), the JAX step one key away
+    backend: Literal["mjx", "planar", "fused"] = "mjx"
     # plant substeps per dt (muscles, skeleton, ground, stops at dt/substeps; controller and delays at
     # dt): 4 at dt = 0.5 ms gives the gait measures of dt = 0.125 ms (docs/model.md, the dt table)
     substeps: Annotated[int, Field(ge=1, le=16, strict=True)] = 1
@@ -238,7 +239,9 @@ class Config(_Model):
     def env_kwargs(self) -> dict:
         """The keywords of `envs.step.EnvConsts.build` this config sets (every run, replay and recording
         builds its environment from them)."""
-        return dict(dt=self.dt, backend=self.backend, substeps=self.substeps, muscle_substeps=self.muscle_substeps,
+        fused = self.backend == "fused"
+        return dict(dt=self.dt, backend="planar" if fused else self.backend, substeps=self.substeps,
+                    muscle_substeps=self.muscle_substeps, kernel="fused" if fused else "jax",
                     sensor_noise=self.robust is not None and self.robust.sensor_noise > 0)
 
     @property

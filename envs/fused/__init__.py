@@ -1,0 +1,85 @@
+"""The fused backend: the whole closed-loop step as one kernel per member, many steps per call.
+
+`evaluate(ec, w, dc, scen, s0, n_steps)` has the signature and the result of `envs.rollout.evaluate`
+(Measures (pop, n_sc)); `rollout_state` returns the final `EnvState` batch as well (the equivalence
+tests). The start states are the JAX reset's (`envs.rollout.reset`), so both implementations begin
+from the same numbers. The JAX step stays the definition of the plant (docs/model.md,
+"Implementations"): this kernel is the same model written per member in scalar code (`envs.fused.body`,
+`ctrl`, `meas`, `loop`), compiled with numba for the CPU (`envs.fused.compile.cpu`) and for NVIDIA GPUs
+(`envs.fused.compile.gpu`). It covers the planar skeleton with one plant step per dt and no sensor noise;
+other constants are refused with a one-line error (`envs.fused.host.check`).
+"""
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from envs.fused import host
+
+
+def _columns(scen):
+    f = lambda x: np.ascontiguousarray(np.asarray(jax.device_get(x), np.float32))  # noqa: E731
+    return tuple(f(getattr(scen, n)) for n in ("v_tgt", "seg_start", "win_start", "win_end", "push_f",
+                                                "push_start", "push_end", "terrain"))
+
+
+def _broadcast(w, dc, scen, s0):
+    """Member rows: w (P*C, n_w, 64) float32, dc (P*C, 5), the column of each row, s0 rows repeated."""
+    w = np.asarray(jax.device_get(w), np.float32)
+    dc = np.asarray(jax.device_get(dc), np.float32)
+    if w.ndim == 3:
+        w = w[:, :, None, :]
+    P, C = w.shape[:2]
+    if dc.shape != (P, C, 5):
+        raise ValueError(f"dc must have shape ({P}, {C}, 5), got {dc.shape}")
+    n_sc = np.shape(scen.v_tgt)[0]
+    if C != n_sc:
+        raise ValueError(f"w has {C} scenario columns, the scenario batch {n_sc}")
+    n_seg = np.shape(scen.v_tgt)[1]
+    if w.shape[2] not in (1, n_seg):
+        raise ValueError(f"w has {w.shape[2]} segment rows; the scenarios have {n_seg} segments")
+    col = np.tile(np.arange(C, dtype=np.int64), P)
+    rows = host.pack_state(s0)
+    rows = tuple(np.ascontiguousarray(np.tile(a, (P,) + (1,) * (a.ndim - 1))) for a in rows)
+    return (np.ascontiguousarray(w.reshape(P * C, w.shape[2], 64)), np.ascontiguousarray(dc.reshape(P * C, 5)),
+            col, rows, (P, C))
+
+
+def _run(ec, w, dc, scen, s0, n_steps):
+    cf, ci = host.consts(ec)
+    W, DC, col, rows, lead = _broadcast(w, dc, scen, s0)
+    from envs.fused import compile as fc
+    fc.cpu()(cf, ci, W, DC, col, *_columns(scen), *rows, int(n_steps))
+    return rows, lead
+
+
+def evaluate(ec, w, dc, scen, s0, n_steps: int):
+    """Measures (pop, n_sc) of every member on every column, as `envs.rollout.evaluate` (CPU kernel).
+
+    w (pop, n_sc, 64) or (pop, n_sc, n_seg, 64); dc (pop, n_sc, 5); scen a Scenario batch (n_sc,);
+    s0 its start states (`envs.rollout.reset`); n_steps steps of ec.dt."""
+    rows, lead = _run(ec, w, dc, scen, s0, n_steps)
+    like = jax.tree_util.tree_map(lambda x: x[0], s0.meas)
+    return host.unpack_measures(rows[4], rows[5], like, lead)
+
+
+def rollout_state(ec, w, dc, scen, s0, n_steps: int):
+    """The final EnvState rows (pop * n_sc,) after n_steps, member-major as `evaluate`'s rows."""
+    rows, lead = _run(ec, w, dc, scen, s0, n_steps)
+    like = jax.tree_util.tree_map(lambda x: np.broadcast_to(x[:1], (lead[0] * lead[1],) + np.shape(x)[1:]), s0)
+    return host.unpack_state(*rows, like)
+
+
+def evaluate_in_jax(ec, w, dc, scen, s0, n_steps: int):
+    """`evaluate` callable inside jit, vmap-free: the kernel as a `jax.pure_callback` with the Measures'
+    shapes (pop, n_sc) (what `envs.rollout.evaluate` returns), so a jitted search generation takes it
+    unchanged. Concrete arguments run the kernel directly."""
+    P, C = np.shape(w)[:2]
+
+    def host_call(w, dc, scen, s0):
+        return jax.tree_util.tree_map(np.asarray, evaluate(ec, w, dc, scen, s0, n_steps))
+
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((w, dc, scen, s0))):
+        return host_call(w, dc, scen, s0)
+    shapes = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((P,) + tuple(np.shape(x)), x.dtype), s0.meas)
+    return jax.pure_callback(host_call, shapes, w, dc, scen, s0)

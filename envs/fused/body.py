@@ -1,0 +1,605 @@
+"""Scalar device functions of the fused step, part 1: kinematics, contact, stops, muscles, planar skeleton,
+the one-sided implicit solve.
+
+Plain Python over flat arrays, no allocation, no NumPy calls beyond scalars: `envs.fused.compile`
+compiles the same source with numba for the CPU (`@njit`) and for NVIDIA GPUs (`@cuda.jit(device=True)`),
+so there is one copy of the physics per implementation (the JAX modules in `neuromech/` are the
+definition; this is the same model written per member). Every function mirrors one JAX function, named
+in its docstring; arithmetic is float64 on values read from float32 state (the kernel stores the state
+in float32 after every step, as the JAX plant does).
+
+Layouts (flat, row-major): consts `cf` (float64) and `ci` (int64) at the offsets of `envs.fused.layout`;
+the member's scratch `wk` (float64) and `wi` (int64) at the offsets below.
+"""
+from __future__ import annotations
+
+import math
+
+from envs.fused.layout import (
+    C_ACT_COEF, C_A_MIN, C_B_SLIDE, C_G, C_INER, C_K_N, C_K_T, C_LIM_C, C_LIM_HAS_HI, C_LIM_HAS_LO,
+    C_LIM_HI, C_LIM_LO, C_LIM_WMAX, C_MASS, C_MU_SLIDE, C_MU_STICK, C_MUS_LOGC, C_MUS_EPS, C_MUS_K, C_MUS_N,
+    C_MUS_W, C_V_LIMIT, C_V_N_MAX, C_V_T_MAX, C_SEG, C_MTU, C_MTU_A, C_MTU_RMAX, C_MTU_S, C_MTU_PMAX,
+    C_MTU_PREF, C_MTU_RHO, SEG_HAT_COM, SEG_L_TH, SEG_L_SH, SEG_TH_COM, SEG_SH_COM, SEG_FCX, SEG_FCZ,
+    SEG_HEEL_X, SEG_BALL_X, SEG_ANK_H, MTU_FMAX, MTU_LOPT, MTU_VMAX, MTU_LSLACK, N_KNOTS_C, SPACING_C,
+    F_GUARD, alloc_scratch)
+
+# ------------------------------------------------------------------ member scratch (float64 wk, int64 wi)
+_s = alloc_scratch()
+P = _s("P", 18)  # (9 points, [x, z]) m: heel_r, ball_r, heel_l, ball_l, hat, ankle_r, ankle_l, knee_r, knee_l
+PV = _s("PV", 18)  # their velocities m/s
+JC = _s("JC", 72)  # (4 contact points, [x, z], 9) jacobians
+JHX = _s("JHX", 9)  # d(hat x)/dq (the push's pullback)
+PHI = _s("PHI", 6)  # (2, 3) inner angles rad
+RATE = _s("RATE", 6)
+AN = _s("AN", 10)  # one-sided rows: 4 ground normals, 6 stops
+BN = _s("BN", 10)
+AT = _s("AT", 4)  # tangential rows
+BT = _s("BT", 4)
+MU = _s("MU", 4)
+SL = _s("SL", 6)  # stop signs
+ANCH = _s("ANCH", 4)  # latched anchors
+LMTU = _s("LMTU", 18)
+LDOT = _s("LDOT", 18)
+FMTU = _s("FMTU", 18)  # MuscleOut of the last muscle update
+FCE = _s("FCE", 18)
+LCN = _s("LCN", 18)
+VCN = _s("VCN", 18)
+VCE = _s("VCE", 18)
+FSUM = _s("FSUM", 18)
+LCE = _s("LCE", 18)  # muscle state during the substeps
+ACT = _s("ACT", 18)
+MM = _s("MM", 81)  # mass matrix
+BIAS = _s("BIAS", 9)
+JB = _s("JB", 126)  # (7 bodies, [x, z], 9) CoM jacobians
+ACC = _s("ACC", 14)  # (7, 2) J-dot q-dot
+JJ = _s("JJ", 126)  # (14 rows, 9) = [normals; tangentials]
+GJ = _s("GJ", 126)
+AA = _s("AA", 90)  # (9, 10) augmented system
+XX = _s("XX", 9)
+PFREE = _s("PFREE", 9)
+FF = _s("FF", 14)
+UU = _s("UU", 14)
+RR = _s("RR", 9)
+CC = _s("CC", 14)
+GG = _s("GG", 14)
+CAP = _s("CAP", 4)
+TAU = _s("TAU", 6)
+TAUC = _s("TAUC", 6)
+VN = _s("VN", 9)  # new qvel
+FN = _s("FN", 10)  # applied one-sided forces
+FT = _s("FT", 4)
+TERM = _s("TERM", 6)  # chain accumulator: px, pz, vx, vz, ax, az
+_w = alloc_scratch()
+ON = _w("ON", 10)
+STICK_N = _w("STICK_N", 4)  # latched contact state
+TOUCH_N = _w("TOUCH_N", 4)
+
+
+def terrain_height(ter, x):
+    """`neuromech.terrain.height` at one x (m): linear between knots SPACING apart."""
+    u = min(max(x / SPACING_C, 0.0), N_KNOTS_C - 1.0)
+    i = int(math.floor(u))
+    i = min(max(i, 0), N_KNOTS_C - 2)
+    frac = u - i
+    return ter[i] * (1.0 - frac) + ter[i + 1] * frac
+
+
+# ------------------------------------------------------------------ kinematics (skeleton.points, planar)
+def _term(q, qd, leg, nlev, vx, vz, jac, jo, wk):
+    """Adds r = rot(A, (vx, vz)) to the chain accumulator wk[TERM:], A = pitch + the first nlev joint
+    angles of leg; jac[jo + 9 c + i] += dr_c/dq_i (jo < 0: no jacobian). Rotation as `skeleton._rot`."""
+    a = q[2]
+    ad = qd[2]
+    for k in range(nlev):
+        a += q[3 + 3 * leg + k]
+        ad += qd[3 + 3 * leg + k]
+    c = math.cos(a)
+    s = math.sin(a)
+    rx = c * vx + s * vz
+    rz = -s * vx + c * vz
+    wk[TERM] += rx
+    wk[TERM + 1] += rz
+    wk[TERM + 2] += ad * rz
+    wk[TERM + 3] -= ad * rx
+    wk[TERM + 4] -= ad * ad * rx
+    wk[TERM + 5] -= ad * ad * rz
+    if jo >= 0:
+        jac[jo + 2] += rz
+        jac[jo + 9 + 2] -= rx
+        for k in range(nlev):
+            jac[jo + 3 + 3 * leg + k] += rz
+            jac[jo + 9 + 3 + 3 * leg + k] -= rx
+
+
+def _start(q, qd, jac, jo, wk):
+    """Chain accumulator at the hip (trunk origin); the root slides' jacobian columns."""
+    wk[TERM] = q[0]
+    wk[TERM + 1] = q[1]
+    wk[TERM + 2] = qd[0]
+    wk[TERM + 3] = qd[1]
+    wk[TERM + 4] = 0.0
+    wk[TERM + 5] = 0.0
+    if jo >= 0:
+        for i in range(18):
+            jac[jo + i] = 0.0
+        jac[jo] = 1.0
+        jac[jo + 9 + 1] = 1.0
+
+
+def _leg_rods(cf, q, qd, leg, nrod, jac, jo, wk):
+    if nrod >= 1:
+        _term(q, qd, leg, 1, 0.0, -cf[C_SEG + SEG_L_TH], jac, jo, wk)
+    if nrod >= 2:
+        _term(q, qd, leg, 2, 0.0, -cf[C_SEG + SEG_L_SH], jac, jo, wk)
+
+
+def _store_point(wk, i):
+    wk[P + 2 * i] = wk[TERM]
+    wk[P + 2 * i + 1] = wk[TERM + 1]
+    wk[PV + 2 * i] = wk[TERM + 2]
+    wk[PV + 2 * i + 1] = wk[TERM + 3]
+
+
+def points(cf, q, qd, wk):
+    """`skeleton.points` and their velocities into wk[P], wk[PV]; the 4 contact-point jacobians into
+    wk[JC] and the HAT CoM's x row into wk[JHX] (`point_jacobian`, the pullback of a push)."""
+    for leg in range(2):
+        for pt in range(2):
+            i = 2 * leg + pt
+            jo = JC + 18 * i
+            _start(q, qd, wk, jo, wk)
+            _leg_rods(cf, q, qd, leg, 2, wk, jo, wk)
+            xf = cf[C_SEG + SEG_HEEL_X] if pt == 0 else cf[C_SEG + SEG_BALL_X]
+            _term(q, qd, leg, 3, xf, -cf[C_SEG + SEG_ANK_H], wk, jo, wk)
+            _store_point(wk, i)
+        _start(q, qd, wk, -1, wk)
+        _leg_rods(cf, q, qd, leg, 1, wk, -1, wk)
+        _store_point(wk, 7 + leg)  # knee
+        _term(q, qd, leg, 2, 0.0, -cf[C_SEG + SEG_L_SH], wk, -1, wk)
+        _store_point(wk, 5 + leg)  # ankle
+    # HAT CoM: its jacobian goes to JB's trunk block, its x row copied to JHX
+    _start(q, qd, wk, JB, wk)
+    _term(q, qd, 0, 0, 0.0, cf[C_SEG + SEG_HAT_COM], wk, JB, wk)
+    _store_point(wk, 4)
+    for j in range(9):
+        wk[JHX + j] = wk[JB + j]
+
+
+def inner(q, qd, wk):
+    """`skeleton.inner_angles` / `inner_rates` into wk[PHI], wk[RATE] (offsets pi, pi, pi/2; signs +, -, +)."""
+    for leg in range(2):
+        for j in range(3):
+            sg = -1.0 if j == 1 else 1.0
+            off = math.pi / 2 if j == 2 else math.pi
+            wk[PHI + 3 * leg + j] = off + sg * q[3 + 3 * leg + j]
+            wk[RATE + 3 * leg + j] = sg * qd[3 + 3 * leg + j]
+
+
+# ------------------------------------------------------------------ contact.law, limits.law
+def contact_law(cf, ter, anchor, stick, touching, grf, wk, wi):
+    """`contact.law` of the 4 points: the rows' a_n, b_n, a_t, b_t, mu and the latched state
+    (wk[ANCH], wi[STICK_N], wi[TOUCH_N]). grf (8,) = (leg, point, [F_t, F_n]) applied last step."""
+    for i in range(4):
+        x = wk[P + 2 * i]
+        z = wk[P + 2 * i + 1]
+        vx = wk[PV + 2 * i]
+        depth = terrain_height(ter, x) - z
+        tch = depth > 0.0
+        landed = tch and not (touching[i] != 0)
+        anc = x if landed else anchor[i]
+        stk = (stick[i] != 0) or landed
+        regain = (not stk) and abs(vx) < cf[C_V_LIMIT]
+        if regain:
+            anc = x
+        stk = stk or regain
+        f_t_last = grf[2 * i]
+        f_n_last = grf[2 * i + 1]
+        at_cap = (f_n_last > 0.0) and abs(f_t_last) >= cf[C_MU_STICK] * f_n_last * (1.0 - 1e-4)
+        stk = stk and not (at_cap and not landed and not regain)
+        dx = x - anc
+        sticking = tch and stk
+        wk[AN + i] = cf[C_K_N] * depth if tch else 0.0
+        wk[BN + i] = cf[C_K_N] * depth / cf[C_V_N_MAX] if tch else 0.0
+        wk[AT + i] = -cf[C_K_T] * dx if sticking else 0.0
+        if sticking:
+            wk[BT + i] = cf[C_K_T] * abs(dx) / cf[C_V_T_MAX]
+        elif tch:
+            wk[BT + i] = cf[C_B_SLIDE]
+        else:
+            wk[BT + i] = 0.0
+        wk[MU + i] = cf[C_MU_STICK] if sticking else cf[C_MU_SLIDE]
+        wk[ANCH + i] = anc
+        wi[STICK_N + i] = 1 if (stk or not tch) else 0
+        wi[TOUCH_N + i] = 1 if tch else 0
+
+
+def limit_law(cf, wk):
+    """`limits.law`: stop rows 4..9 of wk[AN], wk[BN] and their signs wk[SL] (2, 3)."""
+    for leg in range(2):
+        for j in range(3):
+            phi = wk[PHI + 3 * leg + j]
+            d_up = phi - cf[C_LIM_HI + j] if cf[C_LIM_HAS_HI + j] != 0.0 else -1.0
+            d_dn = phi - cf[C_LIM_LO + j] if cf[C_LIM_HAS_LO + j] != 0.0 else 1.0
+            up = d_up > 0.0
+            dn = d_dn < 0.0
+            depth = d_up if up else (-d_dn if dn else 0.0)
+            k = 3 * leg + j
+            wk[SL + k] = -1.0 if up else 1.0
+            wk[AN + 4 + k] = cf[C_LIM_C] * depth
+            wk[BN + 4 + k] = cf[C_LIM_C] * depth / cf[C_LIM_WMAX]
+
+
+# ------------------------------------------------------------------ muscles (neuromech.muscles)
+def _arm(cf, m, j, phi):
+    """Moment arm r (m) and the length integral of muscle m (0..8) at joint j (`muscles._arm_and_dl`)."""
+    o = 3 * m + j
+    rmax = cf[C_MTU_RMAX + o]
+    s = cf[C_MTU_S + o]
+    if s != 0.0:
+        pm = cf[C_MTU_PMAX + o]
+        r = rmax * math.cos(s * (phi - pm))
+        integ = (rmax / s) * (math.sin(s * (phi - pm)) - math.sin(s * (cf[C_MTU_PREF + o] - pm)))
+    else:
+        r = rmax
+        integ = rmax * (phi - cf[C_MTU_PREF + o])
+    return r, integ
+
+
+def mtu_geometry(cf, wk):
+    """l_MTU (2, 9) m into wk[LMTU] and its rate along the joint rates into wk[LDOT] (`mtu_length` and
+    its jvp: d l / d phi = -a rho r); the muscles' joint torques need r again, see `joint_torques`."""
+    for leg in range(2):
+        for m in range(9):
+            lm = cf[C_MTU + MTU_LOPT * 9 + m] + cf[C_MTU + MTU_LSLACK * 9 + m]
+            dl = 0.0
+            ld = 0.0
+            for j in range(3):
+                o = 3 * m + j
+                a = cf[C_MTU_A + o]
+                if a != 0.0:
+                    r, integ = _arm(cf, m, j, wk[PHI + 3 * leg + j])
+                    dl += -a * cf[C_MTU_RHO + o] * integ
+                    ld += -a * cf[C_MTU_RHO + o] * r * wk[RATE + 3 * leg + j]
+            wk[LMTU + 9 * leg + m] = lm + dl
+            wk[LDOT + 9 * leg + m] = ld
+
+
+def joint_torques(cf, f_off, wk):
+    """`muscles.joint_torques` of the forces wk[f_off:] (2, 9) into wk[TAU] (2, 3) N m."""
+    for leg in range(2):
+        for j in range(3):
+            t = 0.0
+            for m in range(9):
+                a = cf[C_MTU_A + 3 * m + j]
+                if a != 0.0:
+                    r, _ = _arm(cf, m, j, wk[PHI + 3 * leg + j])
+                    t += a * r * wk[f_off + 9 * leg + m]
+            wk[TAU + 3 * leg + j] = t
+
+
+def _sq_pos(x):
+    return x * x if x > 0.0 else 0.0
+
+
+def f_se(cf, m, l, l_mtu):
+    """`muscles.f_se` of muscle m at CE length l (m) and MTU length l_mtu (m), normalised."""
+    lsl = cf[C_MTU + MTU_LSLACK * 9 + m]
+    return _sq_pos(((l_mtu - l) / lsl - 1.0) / cf[C_MUS_EPS])
+
+
+def velocity(cf, m, l, l_mtu, act):
+    """`muscles._velocity` of muscle m (0..8) and its derivative in l_ce: (v m/s, dv/dl 1/s, f_se, f_l, f_v)."""
+    lopt = cf[C_MTU + MTU_LOPT * 9 + m]
+    lsl = cf[C_MTU + MTU_LSLACK * 9 + m]
+    w = cf[C_MUS_W]
+    eps = cf[C_MUS_EPS]
+    l_n = l / lopt
+    xse = ((l_mtu - l) / lsl - 1.0) / eps
+    fse = _sq_pos(xse)
+    dfse = -2.0 * xse / (lsl * eps) if xse > 0.0 else 0.0
+    u = (l_n - 1.0) / w
+    au = abs(u)
+    logc = cf[C_MUS_LOGC]
+    fl = math.exp(logc * au * au * au)
+    sgn = 1.0 if u > 0.0 else (-1.0 if u < 0.0 else 0.0)
+    dfl = fl * logc * 3.0 * au * au * sgn / (w * lopt)
+    fpe = _sq_pos(u)
+    dfpe = 2.0 * u / (w * lopt) if u > 0.0 else 0.0
+    xbe = ((1.0 - w) - l_n) / (w / 2.0)
+    fbe = _sq_pos(xbe)
+    dfbe = -2.0 * xbe / ((w / 2.0) * lopt) if xbe > 0.0 else 0.0
+    den0 = act * fl + fpe
+    if den0 > F_GUARD:
+        den = den0
+        dden = act * dfl + dfpe
+    else:
+        den = F_GUARD
+        dden = 0.0
+    fv = (fse + fbe) / den
+    dfv = ((dfse + dfbe) - fv * dden) / den
+    K = cf[C_MUS_K]
+    N = cf[C_MUS_N]
+    if fv <= 1.0:
+        d1 = 1.0 + K * fv
+        inv = (fv - 1.0) / d1
+        dinv = (1.0 + K) / (d1 * d1)
+    elif fv <= N:
+        d2 = (N - 1.0) + 7.56 * K * (N - fv)
+        inv = (fv - 1.0) / d2
+        dinv = (d2 + 7.56 * K * (fv - 1.0)) / (d2 * d2)
+    else:
+        inv = 1.0 + 0.01 * (fv - N)
+        dinv = 0.01
+    scale = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
+    return inv * scale, dinv * dfv * scale, fse, fl, fv
+
+
+def muscle_out(cf, k, m, l, l_mtu, act, wk):
+    """`muscles.observe` of muscle k = 9 leg + m into the MuscleOut slots of wk."""
+    v, _, fse, fl, fv = velocity(cf, m, l, l_mtu, act)
+    fmax = cf[C_MTU + MTU_FMAX * 9 + m]
+    lopt = cf[C_MTU + MTU_LOPT * 9 + m]
+    wk[FMTU + k] = fse * fmax
+    wk[FCE + k] = act * fl * fv * fmax
+    wk[LCN + k] = l / lopt
+    wk[VCN + k] = v / lopt
+    wk[VCE + k] = v
+
+
+def advance_muscles(cf, n_sub, h, stim_off, wk):
+    """`physics._advance_muscles` (n_sub >= 2) or `muscles.advance` (n_sub = 1) from wk[LCE], wk[ACT]
+    under the stimulations wk[stim_off:]: the activation lag exact over h/n, l_ce by the linearly implicit
+    Euler step at the MTU length predicted for the substep's end. Leaves the state in wk[LCE], wk[ACT],
+    the last MuscleOut in its slots and the mean tendon force in wk[FSUM]."""
+    coef = cf[C_ACT_COEF]
+    dts = h / n_sub
+    for k in range(18):
+        m = k % 9
+        lopt = cf[C_MTU + MTU_LOPT * 9 + m]
+        fmax = cf[C_MTU + MTU_FMAX * 9 + m]
+        l = wk[LCE + k]
+        a = wk[ACT + k]
+        stim = wk[stim_off + k]
+        fsum = 0.0
+        lm = wk[LMTU + k]
+        for s in range(n_sub):
+            if n_sub > 1:
+                lm = wk[LMTU + k] + ((s + 1) * h / n_sub) * wk[LDOT + k]
+            a = a + (stim - a) * coef
+            v0, dvdl, _, _, _ = velocity(cf, m, l, lm, a)
+            l = l + dts * v0 / (1.0 - dts * min(dvdl, 0.0))
+            l = max(l, 0.05 * lopt)
+            fsum += f_se(cf, m, l, lm) * fmax  # the substep's tendon force (the rest only after the last)
+        v, _, fse, fl, fv = velocity(cf, m, l, lm, a)
+        wk[LCE + k] = l
+        wk[ACT + k] = a
+        wk[FMTU + k] = fse * fmax
+        wk[FCE + k] = a * fl * fv * fmax
+        wk[LCN + k] = l / lopt
+        wk[VCN + k] = v / lopt
+        wk[VCE + k] = v
+        wk[FSUM + k] = fsum / n_sub
+
+
+# ------------------------------------------------------------------ planar.mass_and_bias
+def _body_chain(cf, q, qd, b, wk):
+    """CoM of body b (trunk, thigh_r, shank_r, foot_r, thigh_l, ...) with its jacobian in wk[JB + 18 b]
+    and J-dot q-dot in wk[ACC + 2 b] (`planar.com_positions` and its derivatives)."""
+    jo = JB + 18 * b
+    _start(q, qd, wk, jo, wk)
+    if b == 0:
+        _term(q, qd, 0, 0, 0.0, cf[C_SEG + SEG_HAT_COM], wk, jo, wk)
+    else:
+        leg = (b - 1) // 3
+        lev = (b - 1) % 3 + 1
+        if lev == 1:
+            _term(q, qd, leg, 1, 0.0, -cf[C_SEG + SEG_TH_COM], wk, jo, wk)
+        else:
+            _term(q, qd, leg, 1, 0.0, -cf[C_SEG + SEG_L_TH], wk, jo, wk)
+            if lev == 2:
+                _term(q, qd, leg, 2, 0.0, -cf[C_SEG + SEG_SH_COM], wk, jo, wk)
+            else:
+                _term(q, qd, leg, 2, 0.0, -cf[C_SEG + SEG_L_SH], wk, jo, wk)
+                _term(q, qd, leg, 3, cf[C_SEG + SEG_FCX], cf[C_SEG + SEG_FCZ], wk, jo, wk)
+    wk[ACC + 2 * b] = wk[TERM + 4]
+    wk[ACC + 2 * b + 1] = wk[TERM + 5]
+
+
+def _in_pitch(b, i):
+    """1.0 if generalised coordinate i enters the pitch of body b (`planar._E`)."""
+    if i == 2:
+        return 1.0
+    if b == 0 or i < 3:
+        return 0.0
+    leg = (b - 1) // 3
+    lev = (b - 1) % 3 + 1
+    return 1.0 if 3 + 3 * leg <= i < 3 + 3 * leg + lev else 0.0
+
+
+def mass_bias(cf, q, qd, wk):
+    """`planar.mass_and_bias`: M (9, 9) into wk[MM], the bias (9,) into wk[BIAS]."""
+    for b in range(7):
+        _body_chain(cf, q, qd, b, wk)
+    g = cf[C_G]
+    for i in range(9):
+        bi = 0.0
+        for b in range(7):
+            jo = JB + 18 * b
+            bi += cf[C_MASS + b] * (wk[jo + i] * wk[ACC + 2 * b] + wk[jo + 9 + i] * (wk[ACC + 2 * b + 1] + g))
+        wk[BIAS + i] = bi
+        for j in range(i, 9):
+            mij = 0.0
+            for b in range(7):
+                jo = JB + 18 * b
+                mij += cf[C_MASS + b] * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
+                mij += cf[C_INER + b] * _in_pitch(b, i) * _in_pitch(b, j)
+            wk[MM + 9 * i + j] = mij
+            wk[MM + 9 * j + i] = mij
+
+
+# ------------------------------------------------------------------ dense solves (neuromech.dense)
+def lu_solve_aug(wk, n):
+    """Solves the augmented (n, n + 1) system in wk[AA] by Gaussian elimination with partial pivoting
+    (LAPACK's `gesv`, as `jnp.linalg.solve` on the CPU); the solution into wk[XX]."""
+    w = n + 1
+    for k in range(n):
+        p = k
+        best = abs(wk[AA + w * k + k])
+        for r in range(k + 1, n):
+            v = abs(wk[AA + w * r + k])
+            if v > best:
+                best = v
+                p = r
+        if p != k:
+            for c in range(k, w):
+                t = wk[AA + w * k + c]
+                wk[AA + w * k + c] = wk[AA + w * p + c]
+                wk[AA + w * p + c] = t
+        piv = wk[AA + w * k + k]
+        for r in range(k + 1, n):
+            f = wk[AA + w * r + k] / piv
+            if f != 0.0:
+                for c in range(k + 1, w):
+                    wk[AA + w * r + c] -= f * wk[AA + w * k + c]
+    for k in range(n - 1, -1, -1):
+        s = wk[AA + w * k + n]
+        for c in range(k + 1, n):
+            s -= wk[AA + w * k + c] * wk[XX + c]
+        wk[XX + k] = s / wk[AA + w * k + k]
+
+
+def chol_solve_aug(wk, n):
+    """The same for a symmetric positive definite system (Cholesky, as `dense.solve_spd` on the CPU)."""
+    w = n + 1
+    for j in range(n):
+        s = wk[AA + w * j + j]
+        for k in range(j):
+            s -= wk[AA + w * j + k] * wk[AA + w * j + k]
+        d = math.sqrt(s)
+        wk[AA + w * j + j] = d
+        for i in range(j + 1, n):
+            s = wk[AA + w * i + j]
+            for k in range(j):
+                s -= wk[AA + w * i + k] * wk[AA + w * j + k]
+            wk[AA + w * i + j] = s / d
+    for i in range(n):  # L y = b
+        s = wk[AA + w * i + n]
+        for k in range(i):
+            s -= wk[AA + w * i + k] * wk[XX + k]
+        wk[XX + i] = s / wk[AA + w * i + i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = wk[XX + i]
+        for k in range(i + 1, n):
+            s -= wk[AA + w * k + i] * wk[XX + k]
+        wk[XX + i] = s / wk[AA + w * i + i]
+
+
+# ------------------------------------------------------------------ implicit.step
+def build_rows(wk):
+    """The 14 rows' jacobians wk[JJ] (`physics._rows`): 4 ground normals (the points' z rows), 6 stops
+    (sign s * INNER_SIGN on the joint's column), 4 ground tangentials (x rows)."""
+    for r in range(14):
+        for j in range(9):
+            wk[JJ + 9 * r + j] = 0.0
+    for i in range(4):
+        for j in range(9):
+            wk[JJ + 9 * i + j] = wk[JC + 18 * i + 9 + j]
+            wk[JJ + 9 * (10 + i) + j] = wk[JC + 18 * i + j]
+    for k in range(6):
+        sg = -1.0 if k % 3 == 1 else 1.0
+        wk[JJ + 9 * (4 + k) + 3 + k] = wk[SL + k] * sg
+
+
+def _solve_modes(wk, wi, h):
+    """`implicit._solve_modes` of the modes wi[ON], wk[CAP]: velocity into wk[XX], forces into wk[FF]."""
+    for r in range(10):
+        on = wi[ON + r] != 0
+        wk[CC + r] = wk[AN + r] if on else 0.0
+        wk[GG + r] = -wk[BN + r] if on else 0.0
+    for i in range(4):
+        free = wk[CAP + i] == 0.0
+        wk[CC + 10 + i] = wk[AT + i] if free else 0.0
+        wk[GG + 10 + i] = -wk[BT + i] if free else 0.0
+    for r in range(14):
+        g = wk[GG + r]
+        for j in range(9):
+            wk[GJ + 9 * r + j] = g * wk[JJ + 9 * r + j]
+        if r < 10:
+            wk[FF + r] = wk[CC + r]  # hc, (I + h) c
+    for i in range(4):
+        cpl = wk[CAP + i] * wk[MU + i]
+        for j in range(9):
+            wk[GJ + 9 * (10 + i) + j] += cpl * wk[GJ + 9 * i + j]
+        wk[FF + 10 + i] = wk[CC + 10 + i] + cpl * wk[CC + i]
+    for i in range(9):
+        bi = wk[PFREE + i]
+        for r in range(14):
+            jri = wk[JJ + 9 * r + i]
+            if jri != 0.0:
+                bi += h * jri * wk[FF + r]
+        wk[AA + 10 * i + 9] = bi
+        for j in range(9):
+            wk[AA + 10 * i + j] = wk[MM + 9 * i + j]
+        for r in range(14):
+            jri = wk[JJ + 9 * r + i]
+            if jri != 0.0:
+                for j in range(9):
+                    wk[AA + 10 * i + j] -= h * jri * wk[GJ + 9 * r + j]
+    lu_solve_aug(wk, 9)
+    for r in range(14):
+        s = wk[FF + r]
+        for j in range(9):
+            s += wk[GJ + 9 * r + j] * wk[XX + j]
+        wk[FF + r] = s
+
+
+def implicit_step(wk, wi, qvel, h, n_iter):
+    """`implicit.step` with M in wk[MM], r in wk[RR], the rows in wk[JJ], wk[AN]...: the end-of-step
+    velocity into wk[VN], the applied one-sided forces into wk[FN] (10,) and tangential ones into wk[FT]."""
+    for i in range(9):
+        s = 0.0
+        for j in range(9):
+            s += wk[MM + 9 * i + j] * qvel[j]
+        wk[PFREE + i] = s + h * wk[RR + i]
+    for r in range(10):
+        wi[ON + r] = 1 if wk[AN + r] > 0.0 else 0
+    for i in range(4):
+        wk[CAP + i] = 0.0
+    for _ in range(n_iter):
+        _solve_modes(wk, wi, h)
+        for r in range(14):
+            s = 0.0
+            for j in range(9):
+                s += wk[JJ + 9 * r + j] * wk[XX + j]
+            wk[UU + r] = s
+        for r in range(10):
+            ln = wk[AN + r] - wk[BN + r] * wk[UU + r]
+            wi[ON + r] = 1 if (wk[AN + r] > 0.0 and ln > 0.0) else 0
+        for i in range(4):
+            fn_c = wk[AN + i] - wk[BN + i] * wk[UU + i] if wi[ON + i] != 0 else 0.0
+            lt = wk[AT + i] - wk[BT + i] * wk[UU + 10 + i]
+            if abs(lt) > wk[MU + i] * fn_c:
+                wk[CAP + i] = 1.0 if lt > 0.0 else (-1.0 if lt < 0.0 else 0.0)
+            else:
+                wk[CAP + i] = 0.0
+    for r in range(10):
+        wk[FN + r] = max(wk[FF + r], 0.0)
+    for i in range(4):
+        lim = wk[MU + i] * wk[FN + i]
+        wk[FT + i] = min(max(wk[FF + 10 + i], -lim), lim)
+    for i in range(9):
+        bi = wk[PFREE + i]
+        for r in range(14):
+            jri = wk[JJ + 9 * r + i]
+            if jri != 0.0:
+                bi += h * jri * (wk[FN + r] if r < 10 else wk[FT + r - 10])
+        wk[AA + 10 * i + 9] = bi
+        for j in range(9):
+            wk[AA + 10 * i + j] = wk[MM + 9 * i + j]
+    chol_solve_aug(wk, 9)
+    for i in range(9):
+        wk[VN + i] = wk[XX + i]
+
+
+WK_BODY = _s.size  # scratch used so far: the other device modules allocate after it
+WI_BODY = _w.size

@@ -1,0 +1,105 @@
+"""One source, two targets: the device functions of `envs.fused.{body,ctrl,meas,loop}` compiled with
+numba for the CPU (`njit`, members over cores with `prange`) or for an NVIDIA GPU (`cuda.jit`, one
+thread per member).
+
+Each function is re-created over one shared namespace (the modules' constants and the compiled
+functions), so a call inside the source resolves to the compiled function of the same target. Numba is
+imported only here, on first use: the JAX backend never needs it.
+"""
+from __future__ import annotations
+
+import functools
+import os
+import pathlib
+import types
+
+MODULES = ("envs.fused.body", "envs.fused.ctrl", "envs.fused.meas", "envs.fused.loop")
+
+
+def _namespace(decorate) -> dict:
+    import importlib
+    mods = [importlib.import_module(m) for m in MODULES]
+    ns: dict = {}
+    for m in mods:
+        ns.update({k: v for k, v in vars(m).items() if not k.startswith("__")})
+    funcs = {k: v for m in mods for k, v in vars(m).items()
+             if isinstance(v, types.FunctionType) and v.__module__ == m.__name__}
+    for name, f in funcs.items():
+        g = types.FunctionType(f.__code__, ns, name, f.__defaults__, f.__closure__)
+        g.__qualname__ = f.__qualname__
+        g.__module__ = f.__module__
+        ns[name] = decorate(g)
+    return ns
+
+
+def _source_hash() -> str:
+    """A digest of the kernel's sources and numba's version: the cache folder's name, so that a cached
+    kernel is never one of other sources (numba itself re-checks only the file a function is in)."""
+    import hashlib
+    import importlib
+    import numba
+    h = hashlib.sha256(numba.__version__.encode())
+    for m in MODULES + ("envs.fused.layout", "envs.fused.compile"):
+        h.update(pathlib.Path(importlib.import_module(m).__file__).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def run_cpu(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, RE, MF, MI, n_steps):
+    """The CPU driver (compiled over the kernel's namespace by `cpu`): advances every member (row b of
+    W, DC, SF, ... on scenario column COL[b]) n_steps steps, in place, the members spread over the cores."""
+    S = VT.shape[1]
+    for b in prange(SF.shape[0]):  # noqa: F821  (numba.prange, in the compiled namespace)
+        wk = np.zeros(N_WK)  # noqa: F821
+        wi = np.zeros(N_WI, np.int64)  # noqa: F821
+        q = np.zeros(9)  # noqa: F821
+        v = np.zeros(9)  # noqa: F821
+        c = COL[b]
+        rollout_member(cf, ci, W[b], DC[b], VT[c], SS[c], WS[c], WE[c], PF[c], PS[c], PE[c], TER[c], S,  # noqa: F821
+                       SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi)
+
+
+@functools.lru_cache(maxsize=None)
+def cpu():
+    """`run_cpu` compiled for this CPU. Compiled once per source digest and kept on disk
+    (<repo>/.numba_cache/<digest>, or NEUROMECH_NUMBA_CACHE): a fresh process loads it in about a second."""
+    import numba
+    import numpy as np
+
+    cache = os.environ.get("NEUROMECH_NUMBA_CACHE") or str(pathlib.Path(__file__).resolve().parents[2] / ".numba_cache")
+    numba.config.CACHE_DIR = str(pathlib.Path(cache) / _source_hash())
+    jit = lambda f: numba.njit(f, cache=True, error_model="numpy")  # noqa: E731
+    ns = _namespace(jit)
+    ns.update(np=np, prange=numba.prange)
+    f = types.FunctionType(run_cpu.__code__, ns, "run_cpu")
+    f.__qualname__, f.__module__ = run_cpu.__qualname__, run_cpu.__module__
+    return numba.njit(f, parallel=True, cache=True, error_model="numpy")
+
+
+@functools.lru_cache(maxsize=None)
+def gpu():
+    """The GPU kernel of the same rollout: `kernel[blocks, threads](same arguments as `cpu()`)`, one
+    thread per member, its scratch in local memory."""
+    from numba import cuda
+    import numpy as np
+
+    ns = _namespace(lambda f: cuda.jit(device=True)(f))
+    member = ns["rollout_member"]
+    n_wk, n_wi = ns["N_WK"], ns["N_WI"]
+
+    @cuda.jit
+    def kernel(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, RE, MF, MI, n_steps):
+        b = cuda.grid(1)
+        if b >= SF.shape[0]:
+            return
+        wk = cuda.local.array(n_wk, np.float64)
+        wi = cuda.local.array(n_wi, np.int64)
+        q = cuda.local.array(9, np.float64)
+        v = cuda.local.array(9, np.float64)
+        for i in range(n_wk):
+            wk[i] = 0.0
+        S = VT.shape[1]
+        c = COL[b]
+        member(cf, ci, W[b], DC[b], VT[c], SS[c], WS[c], WE[c], PF[c], PS[c], PE[c], TER[c], S,
+               SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi)
+
+    return kernel
