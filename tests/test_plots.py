@@ -395,7 +395,7 @@ def test_speedmap_calibrates_on_the_results_own_course_when_asked(tmp_path, monk
     assert cli.main(["speedmap", str(res), "--targets", "2.4:3.0:0.3", "--terrain", "result"]) == 0
     assert seen == [("flat", (0,)), ("flat", (0,))]  # _k_result's config runs on flat ground
     cfg = json.loads((res / "config.resolved.json").read_text())
-    cfg["terrain"] = {"kind": "rough", "seeds": [7, 8], "rough_start": 10.0}
+    cfg["terrain"] = {"kind": "rough", "seeds": [7, 8], "rough_start": 10.0, "amp": 0.02}  # every key: read strictly
     (res / "config.resolved.json").write_text(json.dumps(cfg))
     assert cli.main(["speedmap", str(res), "--targets", "2.4:3.0:0.3", "--terrain", "result"]) == 0
     assert seen[-1] == ("rough", (7,))
