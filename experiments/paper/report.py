@@ -1,0 +1,173 @@
+"""`neuromech reproduce --report`: docs/REPRODUCTION.md from the stage folders under results/paper/.
+
+Every number comes from a result file (`experiments.paper.rows`); the provenance of a stage comes from its
+stage.json (made by `neuromech reproduce`) or, for a folder moved in from before the pipeline, from
+`experiments/paper/legacy.toml` plus the folder's own config.resolved.json and history.csv. The text is
+a pure function of those files: a test regenerates it and fails on any difference.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import tomllib
+from pathlib import Path
+
+from experiments.config import CONVERGED_MUSCLE_SUBSTEPS
+from experiments.paper import rows as R
+from experiments.paper.spec import Pipeline
+
+DOC = Path("docs") / "REPRODUCTION.md"
+LEGACY = Path(__file__).resolve().parent / "legacy.toml"
+SUPERSEDED_AT = "85ad9b1"
+PREVIOUS_DOC_AT = "099b3f0"  # the hand-written REPRODUCTION.md before this table (its narrative: docs/findings.md)
+
+
+def _minutes(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min"
+
+
+def _history(res: Path) -> list[dict]:
+    f = res / "history.csv"
+    if not f.is_file():
+        return []
+    with f.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def budget_text(res: Path) -> str:
+    """population × generations run (of those planned), from the folder's own files."""
+    f = res / "config.resolved.json"
+    if not f.is_file():
+        return "–"
+    cfg = json.loads(f.read_text())
+    hist = _history(res)
+    if int(cfg["generations"]) == 0 or not hist:
+        return f"evaluation (no search), {len(cfg['terrain']['seeds'])} course(s)"
+    done = 1 + max(int(r["generation"]) for r in hist)
+    return f"pop {cfg['population']} × {done} of {cfg['generations']} generations"
+
+
+def provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
+    """(command, machine and wall time, budget) of a stage folder."""
+    res = out / stage
+    sj = res / "stage.json"
+    if sj.is_file():
+        d = json.loads(sj.read_text())
+        bud = budget_text(res) if (res / "config.resolved.json").is_file() else "–"
+        return (f"`neuromech reproduce --stage {stage} --budget {d['budget']}`",
+                f"{d['machine']}, {_minutes(d['wall_s'])}, {d['date']}", f"**{d['budget']}**: {bud}")
+    lg = legacy.get(stage, {})
+    hist = _history(res)
+    wall = _minutes(max(float(r["wall_s"]) for r in hist)) if hist else lg.get("wall", "–")
+    note = f" ({lg['note']})" if lg.get("note") else ""
+    return (f"`{lg.get('commands', '–')}`", f"{lg.get('machine', '–')}, {wall}, {lg.get('date', '–')}",
+            f"moved in from `{lg.get('from', '?')}`: {budget_text(res)}{note}")
+
+
+def table_rows(out: Path, pipe: Pipeline) -> list[R.Row]:
+    """Every paper item's row, in the pipeline's order, from the stage folders that exist."""
+    mf, isas = float(pipe.counting["min_fraction"]), list(pipe.counting["isas"])
+    rob = out / "robustness"
+    have = lambda s: (out / s).is_dir()
+    rows: list[R.Row] = []
+    cnt = lambda stage, change: R.counted(rob / stage, change, mf, isas)
+    if have("staging"):
+        rows.append(_with(R.staging(out / "staging"), cnt("staging", False)))
+    if have("runner_3ms"):
+        rows.append(_with(R.runner(out / "runner_3ms"), cnt("runner_3ms", False)))
+    if have("w_sweep"):
+        rows.append(_with(R.sweep(out / "w_sweep", R.counted_speeds(rob / "w_sweep", mf)), cnt("w_sweep", False)))
+    if have("K"):
+        rows += [_with(r, cnt("K", True)) for r in R.k_rows(out / "K")]
+    if have("speedmap"):
+        rows.append(_with(R.speedmap(out / "speedmap"), cnt("K", False)))
+    if have("table1"):
+        rows += [_with(r, cnt("table1", True)) for r in R.table_rows(out / "table1", "table1")]
+    if have("table1_constrained"):
+        rows += [_with(r, cnt("table1_constrained", True))
+                 for r in R.table_rows(out / "table1_constrained", "table1_constrained", constrained=True)]
+    if have("fig6"):
+        rows.append(_with(R.fig6(out / "fig6"), cnt("fig6", True)))
+    for p in ("push_acc", "push_dec"):
+        if have(p):
+            rows.append(_with(R.push(out / p, p), cnt(p, True)))
+    f3 = R.fig3(out / "figures" / "w_sweep")
+    if f3 is not None:
+        rows.append(f3)
+    return [plant_checked(out, r) for r in rows]
+
+
+def _with(row: R.Row, counted: str) -> R.Row:
+    return R.Row(row.stage, row.item, row.paper, row.ours, row.status, counted)
+
+
+def plant_checked(out: Path, row: R.Row) -> R.Row:
+    """A row whose result ran on another plant than today's converged one (muscle_substeps, config.resolved.json)
+    is at most partly reproduced, and says so."""
+    f = out / row.stage / "config.resolved.json"
+    if not f.is_file():
+        return row
+    ms = json.loads(f.read_text()).get("muscle_substeps")
+    if ms == CONVERGED_MUSCLE_SUBSTEPS:
+        return row
+    return R.Row(row.stage, row.item, row.paper, f"on the coarse plant ({ms} muscle update per step): " + row.ours,
+                 R.worst(row.status, "partly"), row.counted)
+
+
+def _cell(s: str) -> str:
+    return s.replace("|", "\\|").replace("\n", " ")
+
+
+def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
+    legacy = tomllib.loads(LEGACY.read_text())
+    rows = table_rows(out, pipe)
+    lines = ["# Reproducing Song & Geyer 2015: the paper's numbers and ours", "",
+             f"Generated by `neuromech reproduce --report` from the stage folders under `{shown_out}/` "
+             "(`experiments/paper/`); a test regenerates it and fails on any difference, so edit the results or "
+             "the generator, not this file. What the numbers mean and why they are what they are: "
+             "`docs/findings.md`; the searches: `docs/search.md`; beyond the paper: `docs/beyond.md`.", "",
+             "- Status. " + R.TOLERANCE, "- " + R.ACCEL,
+             f"- Counted: a speed or a strategy counts where at least {pipe.counting['min_fraction']:.0%} of its runs "
+             "on the unseen ±2 cm courses (seeds 1000–1009) are on speed (Eq. (3a) success for a speed change), "
+             f"and under each CPU ISA ({', '.join(pipe.counting['isas'])}) the same fraction over the stage is at "
+             "least that (`neuromech robustness RESULT [--change] [--isas ...]`, `results/paper/robustness/`).",
+             "- Budget: `paper` is the paper's (w and K pop 64 × 400 generations, Δc pop 8 × 400, early stop "
+             f"after {pipe.early_stop['patience']} generations without a gain of {pipe.early_stop['min_delta']} in "
+             "any search's best J); `cpu` what fits a 2-core CPU; a folder \"moved in\" is the best committed "
+             "result of that item from before the pipeline, with the budget it really ran at.", "",
+             "| paper item | paper | ours | status | counted | command | machine, wall time, date | budget |",
+             "|---|---|---|---|---|---|---|---|"]
+    last = None
+    for r in rows:
+        cmd, mach, bud = provenance(out, r.stage, legacy) if r.stage != last else ("as above",) * 3
+        cnt = r.counted if r.stage != last else "as above"
+        last = r.stage
+        lines.append("| " + " | ".join(_cell(x) for x in (r.item, r.paper, r.ours, f"**{r.status}**", cnt,
+                                                          cmd, mach, bud)) + " |")
+    n = {s: sum(r.status == s for r in rows) for s in ("reproduced", "partly", "missed")}
+    lines += ["", f"{len(rows)} rows: {n['reproduced']} reproduced, {n['partly']} partly, {n['missed']} missed.", "",
+              "## Stages", "",
+              "| stage | folder | reads | budget this folder ran at |", "|---|---|---|---|"]
+    for st in pipe.stages:
+        folder = out / st.name
+        reads = ", ".join(f"`{p}`" for p in st.inputs.values()) or "its config's seed"
+        if not folder.is_dir():
+            lines.append(f"| {st.name} | – | {reads} | not run |")
+            continue
+        sj = folder / "stage.json"
+        at = json.loads(sj.read_text())["budget"] if sj.is_file() else "moved in"
+        lines.append(f"| {st.name} | `{shown_out}/{st.name}/` | {reads} | {at} |")
+    lines += ["", "## Superseded", "",
+              f"The CPU ladder route, the results of the body before the contact correction and the K searches "
+              f"that `results/paper/K` replaced (`K_search`, `K_search_f32`, `K_search_f32b`) left `results/`; "
+              f"commit {SUPERSEDED_AT} holds them (`git show {SUPERSEDED_AT}:results/K_search/best_K.json`), and "
+              f"the hand-written version of this page is in commit {PREVIOUS_DOC_AT}. Results beyond the paper are "
+              "in `results/beyond/`, each with a README saying what it adds.", ""]
+    return "\n".join(lines)
+
+
+def write(out: Path, doc: Path, pipe: Pipeline) -> Path:
+    from optim import checkpoint
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    checkpoint.write_atomic(doc, render(out, pipe))
+    return doc

@@ -1,0 +1,69 @@
+"""`neuromech reproduce`: the stages of `experiments/paper/pipeline.toml` in order, or one of them.
+
+    neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--out DIR] [--report]
+
+Each stage writes OUT/<stage>/ (default OUT = results/paper) from the folders of the stages before it.
+A stage folder that exists is refused without --resume; with it, a finished stage (its stage.json at
+this budget) is skipped and an unfinished one continues from its checkpoints. A stage stopped by its
+time budget exits with status 3, like `neuromech run --max-minutes`; `--resume` continues it.
+`--report` runs nothing: it writes docs/REPRODUCTION.md from the result files under OUT.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from experiments.paper import spec, stages
+
+DEFAULT_OUT = Path("results") / "paper"
+EXIT_STOPPED = stages.EXIT_STOPPED
+
+
+@dataclass(frozen=True)
+class ReproduceArgs:
+    stage: str | None = None
+    budget: str = "paper"
+    resume: bool = False
+    out: str | None = None
+    report: bool = False
+    doc: str | None = None  # --report: where to write (default docs/REPRODUCTION.md)
+    pipeline: str | None = None  # another pipeline file (tests)
+
+
+def say(msg: str) -> None:
+    print(f"neuromech: {msg}", file=sys.stderr, flush=True)
+
+
+def _occupied(folder: Path) -> bool:
+    return folder.is_dir() and any(folder.iterdir())
+
+
+def reproduce(args: ReproduceArgs, log=say) -> int:
+    """Run the requested stages (0 done, 3 stopped by a time budget); or, with report, write the report."""
+    pipe = spec.load(args.pipeline or spec.PIPELINE_FILE)
+    out = Path(args.out) if args.out else DEFAULT_OUT
+    if args.report:
+        from experiments.paper import report
+        path = report.write(out, Path(args.doc) if args.doc else report.DOC, pipe)
+        log(f"wrote {path}")
+        return 0
+    pipe.budget(args.budget)  # a bad name is refused before anything runs
+    todo = [pipe.stage(args.stage)] if args.stage else list(pipe.stages)
+    for st in todo:
+        folder = out / st.name
+        if args.resume and stages.done(out, st, args.budget):
+            log(f"[reproduce] {st.name}: done at budget {args.budget} ({folder / stages.STAGE_FILE}); skipped")
+            continue
+        if _occupied(folder) and not args.resume:
+            raise spec.PipelineError(f"{folder} exists; pass --resume to continue it, or choose another --out")
+        log(f"[reproduce] stage {st.name} ({st.item}), budget {args.budget}, reading "
+            f"{', '.join(str(out / p) for p in st.inputs.values()) or 'its own config'}")
+        t0 = time.perf_counter()
+        rec = stages.run_stage(pipe, st, args.budget, out, args.resume, log)
+        log(f"[reproduce] {st.name}: {rec['status']} in {time.perf_counter() - t0:.0f} s; {folder / stages.STAGE_FILE}")
+        if rec["status"] != "done":
+            log(f"[reproduce] stopped at stage {st.name} (exit status {EXIT_STOPPED}); `--resume` continues it")
+            return EXIT_STOPPED
+    return 0

@@ -1,0 +1,259 @@
+"""Running one stage of the pipeline into OUT/<stage>/, from the folders of the stages before it.
+
+Each kind reuses its command: a `run` stage is `experiments.run.run` (checkpoints, `--resume`,
+`--max-minutes`, [init] pinning), `speedmap`, `figures` and `robustness` are the `neuromech speedmap`,
+`plot` and `robustness` commands (`experiments.cli` parser), pointed at the upstream folders. A finished
+stage writes OUT/<stage>/stage.json: budget, inputs (path under OUT and sha256), wall time, machine.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from experiments.paper import budget as budget_mod
+from experiments.paper.spec import Pipeline, PipelineError, Stage
+from optim import checkpoint
+
+STAGE_FILE = "stage.json"
+EXIT_STOPPED = 3  # as `neuromech run`: stopped by --max-minutes, checkpointed; --resume continues
+
+
+def machine() -> str:
+    """CPU model and core count of this host (what a stage's wall time was measured on)."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core {model}"
+
+
+def sha256(path: Path) -> str:
+    """sha256 of a file, or of a folder's files (names and contents, sorted; checkpoints left out)."""
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file()
+                                                 and "checkpoints" not in p.relative_to(path).parts)
+    for f in files:
+        h.update(str(f.relative_to(path.parent if path.is_file() else path)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def rel(path: Path) -> str:
+    """A path as the stage files store it: relative to the current directory when under it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def resolve_inputs(stage: Stage, out: Path) -> dict[str, Path]:
+    """The stage's inputs as paths under `out`; PipelineError naming the first one that is missing."""
+    paths = {k: out / p for k, p in stage.inputs.items()}
+    for k, p in paths.items():
+        if not p.exists():
+            raise PipelineError(f"stage {stage.name}: input {k} = {p} does not exist; run stage "
+                                f"{stage.inputs[k].split('/')[0]} first (neuromech reproduce --stage ...)")
+    return paths
+
+
+def done(out: Path, stage: Stage, budget_name: str) -> dict | None:
+    """The stage.json of a finished stage at this budget, else None."""
+    f = out / stage.name / STAGE_FILE
+    if not f.is_file():
+        return None
+    d = json.loads(f.read_text())
+    return d if d.get("status") == "done" and d.get("budget") == budget_name else None
+
+
+def _record(out: Path, stage: Stage, budget_name: str, inputs: Mapping[str, Path], status: str, wall_s: float,
+            extra: Mapping[str, Any] | None = None) -> dict:
+    d = {"stage": stage.name, "item": stage.item, "kind": stage.kind, "config": stage.config, "budget": budget_name,
+         "status": status, "inputs": {k: {"path": str(p.relative_to(out)), "sha256": sha256(p)} for k, p in inputs.items()},
+         "wall_s": round(wall_s, 1), "machine": machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()),
+         **(extra or {})}
+    checkpoint.write_json(out / stage.name / STAGE_FILE, d)
+    return d
+
+
+# ---------------------------------------------------------------- run stages
+def stage_config_text(pipe: Pipeline, stage: Stage, budget_name: str, inputs: Mapping[str, Path]) -> str:
+    """The TOML that `neuromech run` reads for this stage: the packaged config, the budget, the inputs."""
+    from experiments import config as config_mod
+    cfg = config_mod.load(stage.config).model_dump(mode="json")
+    cfg = budget_mod.apply_budget(cfg, budget_name, pipe.budget(budget_name), stage.budgets.get(budget_name, {}))
+    if inputs:
+        cfg = budget_mod.with_inputs(cfg, {k: rel(p) for k, p in inputs.items()})
+    text = budget_mod.to_toml(cfg, f"stage {stage.name} of experiments/paper/pipeline.toml, budget {budget_name}, "
+                                   f"from experiments/configs/{stage.config}.toml")
+    config_mod.validate(tomllib.loads(text), f"stage {stage.name}")  # refused here, not mid-run
+    return text
+
+
+def _improved(history: list[dict], patience: int, min_delta: float) -> bool:
+    """Whether any search's best-so-far J fell by more than min_delta over the last `patience` generations."""
+    by_search: dict[int, dict[int, float]] = {}
+    for r in history:
+        by_search.setdefault(int(r["search"]), {})[int(r["generation"])] = float(r["best_so_far"])
+    for rows in by_search.values():
+        g = max(rows)
+        if g < patience:
+            return True
+        if rows[g - patience] - rows[g] > min_delta:
+            return True
+    return False
+
+
+def run_stage_search(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path],
+                     resume: bool, log: Callable[[str], None]) -> tuple[str, dict]:
+    """`neuromech run` of the stage's config into OUT/<stage>; the paper budget in early-stop chunks."""
+    from experiments import results, run
+    dest = out / stage.name
+    text = stage_config_text(pipe, stage, budget_name, inputs)
+    # `neuromech run` reads a TOML file: a temporary one (the run keeps config.resolved.json; a --resume
+    # regenerates the same text, and run refuses one whose config differs)
+    tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", prefix=f"{stage.name}_", delete=False)
+    with tmp:
+        tmp.write(text)
+    cfg_file = Path(tmp.name)
+    try:
+        return _run_chunks(pipe, stage, budget_name, dest, cfg_file, text, resume, log)
+    finally:
+        cfg_file.unlink(missing_ok=True)
+
+
+def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_file: Path, text: str,
+                resume: bool, log: Callable[[str], None]) -> tuple[str, dict]:
+    from experiments import results, run
+    bud = pipe.budget(budget_name)
+    G = int(tomllib.loads(text)["generations"])
+    minutes = stage.budgets.get(budget_name, {}).get("max_minutes", bud.get("max_minutes"))
+    t0 = time.perf_counter()
+    chunk = int(pipe.early_stop["chunk"]) if bud.get("early_stop") and G > 0 else G
+    target, status, early = 0, "done", False
+    have = resume and (dest / results.CONFIG_FILE).is_file()
+    while True:
+        hist = results.read_history(dest) if (dest / "history.csv").is_file() and have else []
+        g_done = 1 + max((int(r["generation"]) for r in hist), default=-1)
+        target = min(G, max(g_done, target) + chunk) if chunk else 0
+        left = None if minutes is None else float(minutes) - (time.perf_counter() - t0) / 60.0
+        if left is not None and left <= 0:
+            status = "stopped"
+            break
+        # an evaluation (generations 0) has no checkpoint to continue: it is evaluated again
+        code = run.run(run.RunArgs(config=str(cfg_file), out=str(dest), resume=have and G > 0,
+                                   overwrite=have and G == 0, generations=target, max_minutes=left))
+        have = True
+        if code == EXIT_STOPPED:
+            status = "stopped"
+            break
+        if code != 0:
+            raise PipelineError(f"stage {stage.name}: neuromech run ended with status {code}")
+        if target >= G:
+            break
+        hist = results.read_history(dest)
+        if not _improved(hist, int(pipe.early_stop["patience"]), float(pipe.early_stop["min_delta"])):
+            log(f"[reproduce] {stage.name}: no best-so-far J improved by more than "
+                f"{pipe.early_stop['min_delta']} over {pipe.early_stop['patience']} generations: early stop at {target}")
+            early = True
+            break
+    hist = results.read_history(dest) if (dest / "history.csv").is_file() else []
+    gens = 1 + max((int(r["generation"]) for r in hist), default=-1)
+    conf = tomllib.loads(text)
+    return status, {"population": conf["population"], "generations": gens, "generations_planned": G,
+                    "early_stop": early}
+
+
+# ---------------------------------------------------------------- tool stages (the CLI commands)
+def _cli(argv: list[str]) -> int:
+    from experiments import cli
+    args = cli.parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+def _t_args(bud: Mapping[str, Any]) -> list[str]:
+    """Rollout length and window of the constant-speed tools: the smoke budget's short runs."""
+    if "t_sim" not in bud:
+        return []
+    return ["--t-sim", f"{float(bud['t_sim']):g}", "--settle", f"{float(bud.get('settle', 0.0)):g}"]
+
+
+def run_speedmap(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
+    bud = pipe.budget(budget_name)
+    code = _cli(["speedmap", str(inputs["result"]), "--out", str(out / stage.name), "--targets",
+                 str(bud["speedmap_targets"]), "--max-evals", str(bud["speedmap_evals"]), *_t_args(bud)])
+    return {"converged": code == 0}
+
+
+def run_figures(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
+    from experiments import plots
+    bud = pipe.budget(budget_name)
+    made = {}
+    for name, figs in bud["figures"].items():
+        files = plots.plot_result(inputs[name], figs, t_sim=bud.get("t_sim"), out_dir=out / stage.name / name)
+        made[name] = sorted(f"fig{n}" for n in files)
+    return {"figures": made}
+
+
+def _kind(result: Path) -> tuple[str, bool]:
+    """(search, has schedules) of a result folder, from its config.resolved.json."""
+    d = json.loads((result / "config.resolved.json").read_text())
+    return d["search"], bool(d.get("schedule"))
+
+
+def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
+    """Each upstream result on unseen courses (constant speeds; a K also through its speed map; speed
+    changes on their own schedules), then the same under each CPU ISA of the budget."""
+    bud = pipe.budget(budget_name)
+    seeds, conds, isas = str(bud["robustness_seeds"]), ",".join(bud["robustness_conditions"]), list(bud["isas"])
+    smap = inputs.get("speedmap")
+    ran = {}
+    for name, res in inputs.items():
+        if name == "speedmap":
+            continue
+        search, change = _kind(res)
+        dest = out / stage.name / name
+        jobs = []
+        if search == "w" or (search == "K" and not _is_eval(res)):
+            extra = ["--speedmap", str(smap)] if search == "K" and smap is not None and smap.is_file() else []
+            jobs.append(["robustness", str(res), "--out", str(dest), "--seeds", seeds, "--conditions", conds,
+                         *_t_args(bud), *extra])
+        if change:
+            jobs.append(["robustness", str(res), "--change", "--out", str(dest), "--seeds", seeds,
+                         "--conditions", conds])
+        for argv in jobs:
+            _cli(argv)
+            if isas:
+                _cli([*argv, "--isas", ",".join(isas)])
+        ran[name] = len(jobs)
+    return {"robustness": ran, "isas": isas, "seeds": seeds, "conditions": list(bud["robustness_conditions"])}
+
+
+def _is_eval(res: Path) -> bool:
+    return int(json.loads((res / "config.resolved.json").read_text()).get("generations", 0)) == 0
+
+
+TOOLS = {"speedmap": run_speedmap, "figures": run_figures, "robustness": run_robustness}
+
+
+def run_stage(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, resume: bool,
+              log: Callable[[str], None]) -> dict:
+    """Run one stage (its inputs must exist); returns its stage.json."""
+    inputs = resolve_inputs(stage, out)
+    t0 = time.perf_counter()
+    if stage.kind == "run":
+        status, extra = run_stage_search(pipe, stage, budget_name, out, inputs, resume, log)
+    else:
+        (out / stage.name).mkdir(parents=True, exist_ok=True)
+        status, extra = "done", TOOLS[stage.kind](pipe, stage, budget_name, out, inputs)
+    return _record(out, stage, budget_name, inputs, status, time.perf_counter() - t0, extra)

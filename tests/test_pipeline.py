@@ -1,0 +1,124 @@
+"""The paper as one pipeline (experiments/paper/): the stage file, the budgets, resuming, the generated
+REPRODUCTION table, and `neuromech reproduce --budget smoke` end to end."""
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from experiments import config
+from experiments.paper import budget, report, reproduce, spec, stages
+
+ROOT = Path(__file__).resolve().parent.parent
+ORDER = ["staging", "runner_3ms", "w_sweep", "K", "speedmap", "table1", "table1_constrained", "fig6", "push_acc",
+         "push_dec", "figures", "robustness"]
+
+
+def test_the_pipeline_runs_the_papers_stages_in_order_each_reading_only_earlier_ones():
+    pipe = spec.load()
+    assert list(pipe.names()) == ORDER
+    seen = set()
+    for st in pipe.stages:
+        assert set(st.upstream()) <= seen, st.name
+        seen.add(st.name)
+    assert pipe.stage("K").inputs == {"w_sweep": "w_sweep"}  # least squares over the sweep (§III-B)
+    assert pipe.stage("fig6").inputs == {"K": "K/best_K.json", "dc": "table1/best_dc_C5_acc.json"}
+
+
+def test_the_paper_budget_is_the_papers_population_and_generations():
+    pipe = spec.load()
+    for st in pipe.stages:
+        if st.kind != "run":
+            continue
+        cfg = config.validate(tomllib.loads(stages.stage_config_text(pipe, st, "paper", {})), st.name)
+        if cfg.generations == 0:  # evaluations (Fig. 6, pushes)
+            continue
+        assert (cfg.population, cfg.generations) == ((8, 400) if cfg.search == "dc" else (64, 400)), st.name
+    assert pipe.budget("paper")["early_stop"] is True
+
+
+def test_the_smoke_budget_gives_every_run_stage_a_short_valid_config_reading_the_stage_before(tmp_path):
+    pipe = spec.load()
+    for st in pipe.stages:
+        if st.kind != "run":
+            continue
+        inputs = {k: tmp_path / p for k, p in st.inputs.items()}
+        cfg = config.validate(tomllib.loads(stages.stage_config_text(pipe, st, "smoke", inputs)), st.name)
+        assert cfg.t_sim == 3.0 and cfg.terrain.seeds == (0,) and cfg.n_search <= 2, st.name
+        for k, p in st.inputs.items():
+            assert getattr(cfg.init, k) == str(tmp_path / p)
+        for s in cfg.schedule:  # the schedule keeps its shape, shrunk in time
+            assert all(0 < t < cfg.t_sim for t in s.t_switch)
+
+
+def test_shrinking_time_scales_settle_switches_and_pushes_by_one_factor():
+    cfg = config.load("push_acc").model_dump(mode="json")
+    out = budget.shrink_time(cfg, 3.0)
+    assert out["t_sim"] == 3.0 and out["schedule"][0]["t_switch"] == [1.2]
+    assert (out["push"][0]["start"], out["push"][0]["duration"]) == (1.2, 0.15)
+    assert "t_switch" not in budget.to_toml({"a": None, "b": [1.5, float("inf")]})
+    assert tomllib.loads(budget.to_toml({"b": [1.5, float("inf")], "t": {"x": "y"}})) == {"b": [1.5, float("inf")], "t": {"x": "y"}}
+
+
+def test_a_stage_reading_a_later_stage_is_refused_naming_the_key():
+    data = tomllib.loads(spec.PIPELINE_FILE.read_text())
+    data["stage"][1]["inputs"] = {"w": "K/best_K.json"}
+    with pytest.raises(spec.PipelineError, match=r"stage\.1\.inputs\.w: a path under a stage before this one"):
+        spec.parse(data, "p.toml")
+    with pytest.raises(spec.PipelineError, match="--budget fast: allowed: smoke, cpu, paper"):
+        spec.parse(tomllib.loads(spec.PIPELINE_FILE.read_text()), "p.toml").budget("fast")
+
+
+def test_early_stop_needs_a_gain_over_the_patience_window():
+    flat = [{"search": 0, "generation": g, "best_so_far": 5.0} for g in range(60)]
+    assert not stages._improved(flat, patience=50, min_delta=0.01)
+    moving = flat[:-1] + [{"search": 0, "generation": 59, "best_so_far": 4.0}]
+    assert stages._improved(moving, patience=50, min_delta=0.01)
+    assert stages._improved(flat[:30], patience=50, min_delta=0.01)  # too early to judge
+
+
+def test_reproduce_refuses_a_stage_folder_that_exists_and_skips_a_finished_one_on_resume(tmp_path):
+    (tmp_path / "staging").mkdir()
+    (tmp_path / "staging" / "x").write_text("")
+    with pytest.raises(spec.PipelineError, match="exists; pass --resume"):
+        reproduce.reproduce(reproduce.ReproduceArgs(stage="staging", budget="smoke", out=str(tmp_path)), log=print)
+    (tmp_path / "staging" / stages.STAGE_FILE).write_text(json.dumps({"status": "done", "budget": "smoke"}))
+    said = []
+    assert reproduce.reproduce(reproduce.ReproduceArgs(stage="staging", budget="smoke", out=str(tmp_path),
+                                                       resume=True), log=said.append) == 0
+    assert "skipped" in said[0]
+    with pytest.raises(spec.PipelineError, match="input w = .* does not exist; run stage staging first"):
+        stages.resolve_inputs(spec.load().stage("runner_3ms"), tmp_path / "empty")
+
+
+def test_the_committed_reproduction_table_is_what_the_results_give():
+    """docs/REPRODUCTION.md is generated (`neuromech reproduce --report`): a change to a result or to the
+    generator that is not regenerated fails here."""
+    want = report.render(ROOT / "results" / "paper", spec.load())
+    assert (ROOT / "docs" / "REPRODUCTION.md").read_text() == want
+    assert "| Table I, C5 Δθ_tgt, acc |" in want and "| §III-A, Fig. 4a: the speed range by w |" in want
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("NEUROMECH_PIPELINE_SMOKE"),
+                    reason="about 15 min on 2 cores: set NEUROMECH_PIPELINE_SMOKE=1 (docs/REPRODUCTION.md)")
+def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_path):
+    out = tmp_path / "paper"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"))
+    r = subprocess.run([sys.executable, "-m", "experiments.cli", "reproduce", "--budget", "smoke", "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    pipe = spec.load()
+    for st in pipe.stages:
+        d = json.loads((out / st.name / stages.STAGE_FILE).read_text())
+        assert d["status"] == "done" and d["budget"] == "smoke", st.name
+        assert {k: v["path"] for k, v in d["inputs"].items()} == dict(st.inputs), st.name
+        pinned = out / st.name / "init" / "pinned.json"
+        if st.kind == "run" and st.inputs:  # the run copied its [init] from the stage before
+            srcs = json.dumps(json.loads(pinned.read_text()))
+            assert all(p.split("/")[0] in srcs for p in st.inputs.values()), st.name
+    text = report.render(out, pipe)
+    assert text.count("**smoke**") >= 9 and "not run" not in text.split("## Stages")[1]
