@@ -24,7 +24,7 @@ import numpy as np
 
 from envs import rollout, step
 from envs.scenario import ScenarioSpec, stack
-from experiments import results, runner
+from experiments import provenance, results, runner
 from experiments.config import Config
 from optim import maps
 
@@ -40,6 +40,15 @@ class Result:
     @property
     def n_search(self) -> int:
         return self.cfg.n_search
+
+    @property
+    def provenance(self) -> dict | None:
+        """The result's provenance.json (the plant it ran on, what it cost), or None when it has none."""
+        return provenance.read(self.folder)
+
+    def plant_statement(self) -> str:
+        """One line: the plant `record` runs on here and whether it is the result's own."""
+        return provenance.statement(self.folder, self.cfg, "records")
 
     def scenario(self, v_tgt: float | Sequence[float], t_end: float, *, seg_start: Sequence[float] | None = None,
                  rough_seed: int | None = None, rough_start: float | None = None, settle: float | None = None,
@@ -77,7 +86,8 @@ class Result:
 
 def load_result(folder: str | Path) -> Result:
     """The result in `folder` (a result folder of `neuromech run`, or a file in it); ValueError naming
-    the folder or file when it is not one."""
+    the folder or file when it is not one, and naming the file and the key when its stored config lacks a
+    key of today's config (never filled with today's default: `experiments.provenance`)."""
     res = results.result_dir(folder)
     cfg = results.read_config(res)
     return Result(folder=res, cfg=cfg, pmap=runner.result_maps(cfg, res))
