@@ -1,7 +1,7 @@
 """`neuromech export`: every file read back (ezc3d for the C3D, a small reader for OpenSim's .mot/.sto/.trc)
 and compared with the recorded trajectory: values, units, frame rate, the force per foot and its centre
 of pressure. One short real recording (0.8 s: a stance of each foot after the mid-flight start) of the
-committed 3 m/s seed gait serves every test; the CLI test records once more (the compile is cached)."""
+committed 3 m/s seed gait serves every test; the CLI test records it once more (the compile is cached)."""
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
@@ -198,9 +198,10 @@ def test_cli_export_writes_refuses_to_overwrite_and_checks_its_flags(tmp_path, c
     from experiments import cli
     res = make_result(tmp_path)
     out = tmp_path / "out"
-    argv = ["export", str(res), "--format", "c3d", "--t-sim", "0.1", "--out", str(out)]
+    # the fixture's length: the same recording program, compiled once (the persistent compilation cache)
+    argv = ["export", str(res), "--format", "c3d", "--t-sim", str(T_SIM), "--out", str(out)]
     assert cli.main(argv) == 0
-    assert (out / "smoke_v3.00.c3d").is_file() and "exported 20 frames at 200 Hz" in capsys.readouterr().err
+    assert (out / "smoke_v3.00.c3d").is_file() and "exported 160 frames at 200 Hz" in capsys.readouterr().err
     before = (out / "smoke_v3.00.c3d").read_bytes()
     assert cli.main(argv) == 2  # refused before it records anything
     assert "smoke_v3.00.c3d exists; pass --overwrite" in capsys.readouterr().err
