@@ -27,7 +27,16 @@ ISAS = ("SSE4_2", "AVX", "AVX2")
 def isa_rows(reports: dict[str, dict]) -> list[dict]:
     """Per ISA and condition: fraction running and on speed (from the child processes' reports)."""
     return [{"isa": isa, "condition": c["name"], "label": c["label"], "frac_running": c["frac_running"],
-             "frac_on_speed": c["frac_on_speed"]} for isa, rep in reports.items() for c in rep["conditions"]]
+             "frac_on_speed": c["frac_on_speed"], "items": _items(c)}
+            for isa, rep in reports.items() for c in rep["conditions"]]
+
+
+def _items(c: dict) -> list[dict]:
+    """Per speed (constant) or per schedule (speed change): runs and how many were on speed / in Eq. (3a)
+    success, so that a speed or strategy can be counted under each ISA (experiments.paper.rows.counted)."""
+    if "per_schedule" in c:
+        return [{"item": r["schedule"], "n_runs": r["n_runs"], "n_on": r["n_success"]} for r in c["per_schedule"]]
+    return [{"item": r["v_tgt"], "n_runs": r["n_runs"], "n_on": r["n_on_speed"]} for r in c.get("per_speed", [])]
 
 
 def isa_markdown(rows: Sequence[dict], on: str = "on speed") -> str:

@@ -122,3 +122,18 @@ def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_p
             assert all(p.split("/")[0] in srcs for p in st.inputs.values()), st.name
     text = report.render(out, pipe)
     assert text.count("**smoke**") >= 9 and "not run" not in text.split("## Stages")[1]
+
+
+def test_a_speed_counts_only_where_it_holds_on_the_unseen_courses_and_under_every_isa(tmp_path):
+    from experiments import isa
+    from experiments.paper import rows
+    per = lambda ons: [{"v_tgt": v, "n_runs": 10, "n_on_speed": n} for v, n in zip((2.4, 3.0, 3.6), ons)]
+    cond = lambda ons: {"name": "unseen_rough", "label": "u", "n_runs": 10, "frac_running": 1.0,
+                        "frac_on_speed": sum(ons) / 30, "per_speed": per(ons)}
+    (tmp_path / "robustness.json").write_text(json.dumps({"conditions": [cond((10, 9, 3))]}))
+    assert rows.counted(tmp_path, False, 0.8, ["AVX"]).startswith("2 of 3 speeds") and "ISAs not run" in \
+        rows.counted(tmp_path, False, 0.8, ["AVX"])
+    reports = {"SSE4_2": {"conditions": [cond((10, 9, 3))]}, "AVX": {"conditions": [cond((10, 7, 9))]}}
+    (tmp_path / "robustness_isa.json").write_text(json.dumps({"rows": isa.isa_rows(reports)}))
+    # 3.0 m/s is 7 of 10 under AVX and 3.6 m/s 3 of 10 in the main run: only 2.4 m/s counts
+    assert rows.counted(tmp_path, False, 0.8, ["SSE4_2", "AVX"]).startswith("1 of 3 speeds")

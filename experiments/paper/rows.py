@@ -105,6 +105,12 @@ def counted(rob: Path, change: bool, min_fraction: float, isas) -> str:
         return text + "; ISAs not run"
     rows = [r for r in _json(fi)["rows"] if r["condition"] == "unseen_rough"]
     per = {r["isa"]: r for r in rows}
+    if rows and all("items" in r for r in rows):  # per speed / strategy under each ISA (runs since 2026-12-22)
+        fine = set(ok)
+        for r in rows:
+            fine &= {x["item"] for x in r["items"] if x["n_on"] / x["n_runs"] >= min_fraction}
+        return (f"{len(fine)} of {len(items)} {what} (≥ {min_fraction:.0%} of {per_item} unseen courses each, "
+                f"and so under {', '.join(per)})")
     missing = [i for i in isas if i not in per]
     fr = " / ".join(f"{100 * per[i]['frac_on_speed']:.0f}" for i in isas if i in per)
     all_ok = not missing and all(per[i]["frac_on_speed"] >= min_fraction for i in isas)

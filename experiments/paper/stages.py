@@ -94,6 +94,8 @@ def stage_config_text(pipe: Pipeline, stage: Stage, budget_name: str, inputs: Ma
     cfg = budget_mod.apply_budget(cfg, budget_name, pipe.budget(budget_name), stage.budgets.get(budget_name, {}))
     if inputs:
         cfg = budget_mod.with_inputs(cfg, {k: rel(p) for k, p in inputs.items()})
+    elif "first_init" in pipe.budget(budget_name):  # the first stage's start under this budget
+        cfg = budget_mod.with_inputs(cfg, dict(pipe.budget(budget_name)["first_init"]))
     text = budget_mod.to_toml(cfg, f"stage {stage.name} of experiments/paper/pipeline.toml, budget {budget_name}, "
                                    f"from experiments/configs/{stage.config}.toml")
     config_mod.validate(tomllib.loads(text), f"stage {stage.name}")  # refused here, not mid-run
