@@ -134,7 +134,11 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
              "- Budget: `paper` is the paper's (w and K pop 64 × 400 generations, Δc pop 8 × 400, early stop "
              f"after {pipe.early_stop['patience']} generations without a gain of {pipe.early_stop['min_delta']} in "
              "any search's best J); `cpu` what fits a 2-core CPU; a folder \"moved in\" is the best committed "
-             "result of that item from before the pipeline, with the budget it really ran at.", "",
+             "result of that item from before the pipeline, with the budget it really ran at.",
+             "- Running it: `neuromech reproduce --budget paper` runs every stage into `results/paper/` (a stage "
+             "stopped by its time budget exits 3 and `--resume` continues it, as `neuromech run --max-minutes`); "
+             "`--stage NAME` runs one; `--budget smoke --out DIR` runs the whole chain on tiny budgets "
+             "(`NEUROMECH_PIPELINE_SMOKE=1 pytest tests/test_pipeline.py`).", "",
              "| paper item | paper | ours | status | counted | command | machine, wall time, date | budget |",
              "|---|---|---|---|---|---|---|---|"]
     last = None
