@@ -93,17 +93,23 @@ def require_complete(stored: dict, cfg, path: str | Path) -> None:
 
 # ---------------------------------------------------------------- the plant and the machine
 def code_version() -> dict:
-    """{"commit": git HEAD or None, "dirty": whether CODE_PATHS differ from it (None without git)}."""
+    """{"commit": git HEAD, "dirty": whether CODE_PATHS differ from it}. A copy of the tree without .git
+    (e.g. a working tree carried to a GPU machine) reads NEUROMECH_COMMIT ("<sha>" or "<sha>+dirty") if
+    set; else both are None (unknown)."""
     def git(*a):
         return subprocess.run(["git", "-C", str(REPO_ROOT), *a], capture_output=True, text=True, timeout=20)
     try:
         head = git("rev-parse", "HEAD")
-        if head.returncode != 0:
-            return {"commit": None, "dirty": None}
-        st = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
-        return {"commit": head.stdout.strip(), "dirty": bool(st.stdout.strip()) if st.returncode == 0 else None}
+        if head.returncode == 0:
+            st = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
+            return {"commit": head.stdout.strip(), "dirty": bool(st.stdout.strip()) if st.returncode == 0 else None}
     except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
+        pass
+    env = os.environ.get("NEUROMECH_COMMIT", "").strip()
+    if env:
+        sha, _, flag = env.partition("+")
+        return {"commit": sha, "dirty": flag == "dirty", "from": "NEUROMECH_COMMIT"}
+    return {"commit": None, "dirty": None}
 
 
 def cpu_model() -> str:

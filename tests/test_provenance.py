@@ -173,3 +173,11 @@ def test_plot_says_before_it_starts_what_it_will_simulate_and_roughly_how_long(t
     assert len(plan) == 1 and "nothing simulated" in plan[0] and "recorded on dt 0.5 ms" in plan[0], plan
     assert "will record" in replay.plot_plan(res, [3], True)[1]
     assert replay.plot_plan(res, [4], None) == []  # a w result's Fig. 4 reads its stored files only
+
+
+def test_the_code_version_without_git_comes_from_neuromech_commit(tmp_path, monkeypatch):
+    monkeypatch.setattr(provenance, "REPO_ROOT", tmp_path)  # a carried copy of the tree: no .git
+    monkeypatch.delenv("NEUROMECH_COMMIT", raising=False)
+    assert provenance.code_version() == {"commit": None, "dirty": None}
+    monkeypatch.setenv("NEUROMECH_COMMIT", "abc123+dirty")
+    assert provenance.code_version() == {"commit": "abc123", "dirty": True, "from": "NEUROMECH_COMMIT"}
