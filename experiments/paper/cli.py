@@ -7,7 +7,8 @@ BUDGETS = ("smoke", "cpu", "paper")  # as experiments.paper.spec, without import
 def cmd_reproduce(args) -> int:
     from experiments.paper import reproduce
     return reproduce.reproduce(reproduce.ReproduceArgs(stage=args.stage, budget=args.budget, resume=args.resume,
-                                                       out=args.out, report=args.report, doc=args.doc))
+                                                       out=args.out, report=args.report, doc=args.doc,
+                                                       max_minutes=args.max_minutes))
 
 
 def add_commands(sub) -> None:
@@ -20,6 +21,8 @@ def add_commands(sub) -> None:
                         "(dc 8 x 400) with the early-stop rule (default)")
     r.add_argument("--resume", action="store_true", help="skip finished stages, continue an unfinished one")
     r.add_argument("--out", help="the pipeline's folder (default results/paper)")
+    r.add_argument("--max-minutes", type=float, help="stop (checkpointed; exit status 3) before this many minutes "
+                   "of wall time have passed, e.g. inside a time-limited GPU job; --resume continues")
     r.add_argument("--report", action="store_true", help="run nothing; write docs/REPRODUCTION.md from the "
                                                          "result files under --out")
     r.add_argument("--doc", help="with --report: write here instead of docs/REPRODUCTION.md")

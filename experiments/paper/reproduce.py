@@ -1,11 +1,12 @@
 """`neuromech reproduce`: the stages of `experiments/paper/pipeline.toml` in order, or one of them.
 
-    neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--out DIR] [--report]
+    neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--out DIR] [--max-minutes M] [--report]
 
 Each stage writes OUT/<stage>/ (default OUT = results/paper) from the folders of the stages before it.
 A stage folder that exists is refused without --resume; with it, a finished stage (its stage.json at
 this budget) is skipped and an unfinished one continues from its checkpoints. A stage stopped by its
-time budget exits with status 3, like `neuromech run --max-minutes`; `--resume` continues it.
+time budget, or by --max-minutes (the wall time of this command, e.g. a 10-minute GPU job), exits with
+status 3 like `neuromech run --max-minutes`; `--resume` continues it.
 `--report` runs nothing: it writes docs/REPRODUCTION.md from the result files under OUT.
 """
 from __future__ import annotations
@@ -28,6 +29,7 @@ class ReproduceArgs:
     resume: bool = False
     out: str | None = None
     report: bool = False
+    max_minutes: float | None = None  # wall time of this command (all its stages)
     doc: str | None = None  # --report: where to write (default docs/REPRODUCTION.md)
     pipeline: str | None = None  # another pipeline file (tests)
 
@@ -51,6 +53,7 @@ def reproduce(args: ReproduceArgs, log=say) -> int:
         return 0
     pipe.budget(args.budget)  # a bad name is refused before anything runs
     todo = [pipe.stage(args.stage)] if args.stage else list(pipe.stages)
+    t_start = time.perf_counter()
     for st in todo:
         folder = out / st.name
         if args.resume and stages.done(out, st, args.budget):
@@ -61,7 +64,11 @@ def reproduce(args: ReproduceArgs, log=say) -> int:
         log(f"[reproduce] stage {st.name} ({st.item}), budget {args.budget}, reading "
             f"{', '.join(str(out / p) for p in st.inputs.values()) or 'its own config'}")
         t0 = time.perf_counter()
-        rec = stages.run_stage(pipe, st, args.budget, out, args.resume, log)
+        left = None if args.max_minutes is None else args.max_minutes - (t0 - t_start) / 60.0
+        if left is not None and left <= 0:
+            log(f"[reproduce] --max-minutes {args.max_minutes:g}: stopping before stage {st.name}; `--resume` continues")
+            return EXIT_STOPPED
+        rec = stages.run_stage(pipe, st, args.budget, out, args.resume, log, max_minutes=left)
         log(f"[reproduce] {st.name}: {rec['status']} in {time.perf_counter() - t0:.0f} s; {folder / stages.STAGE_FILE}")
         if rec["status"] != "done":
             log(f"[reproduce] stopped at stage {st.name} (exit status {EXIT_STOPPED}); `--resume` continues it")

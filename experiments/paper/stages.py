@@ -117,7 +117,7 @@ def _improved(history: list[dict], patience: int, min_delta: float) -> bool:
 
 
 def run_stage_search(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path],
-                     resume: bool, log: Callable[[str], None]) -> tuple[str, dict]:
+                     resume: bool, log: Callable[[str], None], max_minutes: float | None = None) -> tuple[str, dict]:
     """`neuromech run` of the stage's config into OUT/<stage>; the paper budget in early-stop chunks."""
     from experiments import results, run
     dest = out / stage.name
@@ -129,17 +129,19 @@ def run_stage_search(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, 
         tmp.write(text)
     cfg_file = Path(tmp.name)
     try:
-        return _run_chunks(pipe, stage, budget_name, dest, cfg_file, text, resume, log)
+        return _run_chunks(pipe, stage, budget_name, dest, cfg_file, text, resume, log, max_minutes)
     finally:
         cfg_file.unlink(missing_ok=True)
 
 
 def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_file: Path, text: str,
-                resume: bool, log: Callable[[str], None]) -> tuple[str, dict]:
+                resume: bool, log: Callable[[str], None], max_minutes: float | None = None) -> tuple[str, dict]:
     from experiments import results, run
     bud = pipe.budget(budget_name)
     G = int(tomllib.loads(text)["generations"])
     minutes = stage.budgets.get(budget_name, {}).get("max_minutes", bud.get("max_minutes"))
+    if max_minutes is not None:
+        minutes = max_minutes if minutes is None else min(float(minutes), max_minutes)
     t0 = time.perf_counter()
     chunk = int(pipe.early_stop["chunk"]) if bud.get("early_stop") and G > 0 else G
     target, status, early = 0, "done", False
@@ -249,12 +251,13 @@ TOOLS = {"speedmap": run_speedmap, "figures": run_figures, "robustness": run_rob
 
 
 def run_stage(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, resume: bool,
-              log: Callable[[str], None]) -> dict:
-    """Run one stage (its inputs must exist); returns its stage.json."""
+              log: Callable[[str], None], max_minutes: float | None = None) -> dict:
+    """Run one stage (its inputs must exist); returns its stage.json. max_minutes: a wall budget of this
+    call on top of the stage's own (a run stage stops checkpointed; the tool stages are not split)."""
     inputs = resolve_inputs(stage, out)
     t0 = time.perf_counter()
     if stage.kind == "run":
-        status, extra = run_stage_search(pipe, stage, budget_name, out, inputs, resume, log)
+        status, extra = run_stage_search(pipe, stage, budget_name, out, inputs, resume, log, max_minutes)
     else:
         (out / stage.name).mkdir(parents=True, exist_ok=True)
         status, extra = "done", TOOLS[stage.kind](pipe, stage, budget_name, out, inputs)
