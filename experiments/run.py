@@ -173,6 +173,16 @@ def clear_previous(out: Path) -> list[str]:
     return gone
 
 
+def _search(cfg, problem, cols, devices) -> Search:
+    return Search(problem, cols, population=cfg.population, sigma0=cfg.sigma0, seed=cfg.seed,
+                  algorithm=cfg.algorithm, devices=devices)
+
+
+def _same_tree(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
 # ---------------------------------------------------------------- progress
 class _Generations:
     """A rich progress bar over generations (on a terminal) and one log line per generation."""
@@ -244,9 +254,16 @@ def run(args: RunArgs) -> int:
     start_cfg = pinning.pinned(cfg, out) if keep and pinning.read_manifest(out) is not None else cfg
     _check_init(start_cfg, str(args.config))
     cols = runner.build_columns(cfg)
-    runner.build_problem(cfg, runner.build_maps(start_cfg)).check(cols)
+    problem = runner.build_problem(cfg, runner.build_maps(start_cfg)).check(cols)
     if cfg.plant_step_warning():
         say(f"[{cfg.name}] warning: {cfg.plant_step_warning()}")
+    search = _search(cfg, problem, cols, args.devices)
+    state = search.init()
+    g0, history, elapsed0 = 0, [], 0.0
+    if keep:  # a damaged newest checkpoint is set aside here (kept as <step>.damaged), nothing else changes
+        g0, state, meta = checkpoint.restore_good(ck, state, search.k_run, log=say)
+        history, elapsed0 = meta.get("history", []), float(meta.get("elapsed_s", 0.0))
+        history = [r for r in history if int(r[0]) < g0]
 
     # ---- from here on the run writes
     if args.overwrite and out.is_dir():
@@ -255,18 +272,16 @@ def run(args: RunArgs) -> int:
             say(f"--overwrite: removed {', '.join(gone)} from {out}")
     # the run reads its own copy of the [init] files (experiments.pinning): a resumed search starts
     # where it started even if the upstream result was resumed meanwhile
-    problem = runner.build_problem(cfg, runner.build_maps(pinning.pin(cfg, out, keep=keep, where=str(args.config),
-                                                                      log=say))).check(cols)
-    search = Search(problem, cols, population=cfg.population, sigma0=cfg.sigma0, seed=cfg.seed,
-                    algorithm=cfg.algorithm, devices=args.devices)
+    pinned = runner.build_problem(cfg, runner.build_maps(pinning.pin(cfg, out, keep=keep, where=str(args.config),
+                                                                     log=say))).check(cols)
+    if not _same_tree(pinned.pmap, problem.pmap):  # an [init] file changed between reading and copying it
+        if keep:
+            raise UsageError(f"{out / pinning.PIN_DIR}: the pinned [init] copy changed while the run started")
+        problem, search = pinned, _search(cfg, pinned, cols, args.devices)
+        state = search.init()
     if search.split is not None:
         say(f"[{cfg.name}] {search.split.describe()}")
-    state = search.init()
-    g0, history, elapsed0 = 0, [], 0.0
     if keep:
-        g0, state, meta = checkpoint.restore_good(ck, state, search.k_run, log=say)
-        history, elapsed0 = meta.get("history", []), float(meta.get("elapsed_s", 0.0))
-        history = [r for r in history if int(r[0]) < g0]
         say(f"resuming {cfg.name} from generation {g0} ({ck})")
     elif args.resume:
         say(f"--resume: no checkpoint in {ck}; starting from generation 0")
