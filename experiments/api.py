@@ -48,7 +48,7 @@ class Result:
 
     def plant_statement(self) -> str:
         """One line: the plant `record` runs on here and whether it is the result's own."""
-        return provenance.statement(self.folder, self.cfg, "records")
+        return provenance.statement(self.folder, self.cfg, "Result.record runs")
 
     def scenario(self, v_tgt: float | Sequence[float], t_end: float, *, seg_start: Sequence[float] | None = None,
                  rough_seed: int | None = None, rough_start: float | None = None, settle: float | None = None,
