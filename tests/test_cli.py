@@ -95,11 +95,16 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path, capsys):
     from experiments import cli
     assert cli.main(["run", "smoke", "--out", str(out)]) == 2 and "--resume" in capsys.readouterr().err
 
-    # a run written before a config key existed (here start_speed) still resumes: the key's default
-    # reproduces the old behaviour
-    resolved = json.loads((out / "config.resolved.json").read_text())
+    # a stored config that lacks a key (here start_speed) is refused, naming the file and the key: the
+    # value it ran with is not taken from today's default (experiments.provenance)
+    full = (out / "config.resolved.json").read_text()
+    resolved = json.loads(full)
     del resolved["start_speed"]
     (out / "config.resolved.json").write_text(json.dumps(resolved))
+    assert cli.main(["run", "smoke", "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "lacks the key start_speed" in err and str(out / "config.resolved.json") in err
+    (out / "config.resolved.json").write_text(full)
     # resume toward 4 generations under a wall-clock budget already spent: exactly one generation runs,
     # is checkpointed, and the run says how to continue; the first two rows are kept as they were
     r = neuromech("run", "smoke", "--out", str(out), "--resume", "--generations", "4", "--max-minutes", "0.001")
