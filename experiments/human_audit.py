@@ -211,6 +211,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path)
     ap.add_argument("--fig", type=Path)
+    ap.add_argument("--md", type=Path, help="write the markdown tables (`render`) here")
     a = ap.parse_args(argv)
     out = dict(facts_identity=facts_identity(), operating_ranges=operating_ranges(), stop_contact=stop_contact(),
                sensor_maps=sensor_maps())
@@ -219,6 +220,36 @@ def main(argv=None) -> None:
         a.json.write_text(json.dumps(out, indent=1) + "\n")
     if a.fig:
         figure(a.fig)
+    if a.md:
+        a.md.write_text("\n".join(render(out)) + "\n")
+
+
+
+def render(audit: dict) -> list[str]:
+    """Markdown tables of an audit (the `main` JSON): the identity count, operating ranges, stops, sensor maps."""
+    ident = audit["facts_identity"]
+    diff = [r for r in ident if not r["same"]]
+    out = [f"Tabulated plant numbers equal to the facts sheet: {len(ident) - len(diff)} of {len(ident)}"
+           + ("" if not diff else " (differ: " + ", ".join(r["name"] for r in diff) + ")") + ".", "",
+           "| MTU | l_CE/l_opt on the human cycle | min f_L | cycle share f_L < 0.5 | largest PE force N |",
+           "|---|---|---|---|---|"]
+    for m in MUSCLES:
+        r = audit["operating_ranges"][m]
+        lo = "slack" if r["l_min"] < 1.0 - DEFAULT.mus.w else f"{r['l_min']:.2f}"
+        out.append(f"| {m} | {lo} … {r['l_max']:.2f} | {r['f_l_min']:.2f} | {100 * r['weak_share']:.0f} % | "
+                   f"{r['pe_force_max']:.0f} |")
+    jp = audit["operating_ranges"]["_joint_pe"]
+    out += ["", "Largest passive (PE) joint torque on the human cycle: " + ", ".join(
+        f"{j} {v['max_abs']:.0f} N m at {v['at_pct']:.0f} %" for j, v in jp.items()) + ".", "",
+        "| joint stop | share of the human 3 m/s cycle beyond it | depth deg |", "|---|---|---|"]
+    for k, v in audit["stop_contact"].items():
+        out.append(f"| {k} | {100 * v['share']:.0f} % | {v['depth_deg']:.1f} |")
+    out += ["", "| controller length map (facts §5.1) | bias along the human swing, mean (min … max) deg | slope |",
+            "|---|---|---|"]
+    for k, v in audit["sensor_maps"].items():
+        out.append(f"| {k} | {v['bias_mean_deg']:+.1f} ({v['bias_min_deg']:+.1f} … {v['bias_max_deg']:+.1f}) | "
+                   f"{v['slope']:.2f} |")
+    return out
 
 
 if __name__ == "__main__":

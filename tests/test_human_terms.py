@@ -144,3 +144,28 @@ def test_the_rf_leg_angle_map_reads_the_knee_while_the_hip_maps_read_the_hip():
     assert rf["slope"] > 1.5 and rf["bias_max_deg"] - rf["bias_min_deg"] > 40.0
     for k in ("phi_h from l_HFL (M10)", "phi_h from l_GLU (M10)"):
         assert abs(sm[k]["slope"] - 1.0) < 0.02 and abs(sm[k]["bias_mean_deg"]) < 3.0
+
+
+# ---- IPOP restarts (experiments/human_restarts.py) on the stand-in sphere of tests/test_search.py
+def test_stagnation_needs_a_whole_window_without_gain():
+    from experiments.human_restarts import stagnated
+    assert not stagnated([5.0, 4.0, 3.0], stall=2, tol=0.1)
+    assert stagnated([5.0, 3.0, 3.0, 2.95], stall=2, tol=0.1)
+    assert not stagnated([5.0, 3.0, 3.0, 2.8], stall=2, tol=0.1)
+
+
+def test_ipop_doubles_the_population_each_restart_and_keeps_records():
+    from experiments.human_restarts import ipop
+    from fakes import stand_in
+    from test_search import W_STAR, cols_of, sphere_evaluate, w_problem
+    problem, ev = w_problem(), stand_in(sphere_evaluate(W_STAR))
+    recs = ipop(problem, cols_of(problem), pop0=4, sigma0=0.1, seed=0, restarts=2, stall=3, tol=1e-4,
+                gens_max=8, evaluate=ev)
+    assert [r["population"] for r in recs] == [4, 8]
+    assert [r["seed"] for r in recs] == [0, 1000]
+    for r in recs:
+        assert r["stopped"] in ("stall", "gens_max") and 1 <= r["generations"] <= 8
+        assert r["best_J"] == min(r["history"]) == r["history"][-1] < 0.05  # best-so-far, near the optimum 0
+    # a resumed run continues after the recorded restarts (here: nothing left to run)
+    assert ipop(problem, cols_of(problem), pop0=4, sigma0=0.1, seed=0, restarts=2, stall=3, tol=1e-4,
+                gens_max=8, evaluate=ev, done=recs) == recs
