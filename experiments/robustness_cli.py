@@ -103,6 +103,9 @@ def cmd_robustness(args) -> int:
         _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
         return 0
     names = [c.strip() for c in args.conditions.split(",")]
+    from experiments import provenance, results
+    res = results.result_dir(args.result)  # the plant it re-simulates on, and whether it is the result's own
+    _say(provenance.statement(res, results.read_config(res), "robustness runs"))
     if args.change:
         from experiments import robustness_change as rc
         report, files = rc.run_change(args.result, seeds=args.seeds, condition_names=names, out=args.out, log=_say)
