@@ -203,6 +203,9 @@ def test_a_refused_run_into_a_folder_with_a_result_changes_nothing(tmp_path, fak
     assert "init.w" in capsys.readouterr().err and _tree(out) == before
     assert cli.main(["run", str(cfg), "--out", str(out), "--devices", "0"]) == 2  # a resume refused too
     assert cli.main(["run", str(cfg), "--out", str(out), "--resume", "--devices", "0"]) == 2
+    other_seed = config(tmp_path, name="seed1.toml", checkpoint_every=1, seed=1)
+    assert cli.main(["run", str(other_seed), "--out", str(out), "--resume"]) == 2
+    assert "config differs" in capsys.readouterr().err
     assert _tree(out) == before
 
 
