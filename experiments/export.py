@@ -109,7 +109,7 @@ def osim_coordinates(q: np.ndarray) -> np.ndarray:
 
 def to_osim(v: np.ndarray) -> np.ndarray:
     """Vectors (..., 3) from the model's frame (x forward, y left, z up) to OpenSim's (X forward, Y up, Z right)."""
-    return np.stack([v[..., 0], v[..., 2], -v[..., 1]], -1)
+    return np.stack([v[..., 0], v[..., 2], -v[..., 1] + 0.0], -1)  # + 0.0: no "-0" in the files
 
 
 def _table(path: Path, name: str, t: np.ndarray, columns: dict[str, np.ndarray], in_degrees: bool) -> Path:
