@@ -157,3 +157,17 @@ def test_summary_of_a_folder_without_a_result_names_the_file(tmp_path):
     from experiments import summary
     with pytest.raises(ValueError, match=str(tmp_path)):
         summary.lines(tmp_path)
+
+
+def test_a_finished_run_prints_its_summary_and_a_stopped_one_does_not(tmp_path, monkeypatch, capsys):
+    """`neuromech run` ends with the summary of the folder it wrote (here the run itself is a stand-in)."""
+    from experiments import cli, run
+    res = _result(tmp_path, fallen=False)
+    status = []
+    monkeypatch.setattr(run, "run", lambda args: status[0] if status else 0)
+    assert cli.main(["run", "smoke", "--out", str(res)]) == 0
+    out = capsys.readouterr().out
+    assert "smoke: what the search found" in out and "did not fall" in out and f"neuromech plot {res}" in out
+    status.append(run.EXIT_STOPPED)
+    assert cli.main(["run", "smoke", "--out", str(res)]) == run.EXIT_STOPPED
+    assert capsys.readouterr().out == ""
