@@ -27,8 +27,8 @@ BRANCH_WORDS = {
 }
 J_MEANING = ("J is the cost of paper Eq. (2) (Eq. (3) for a speed change); lower is better. Its branch says "
              "which kind of gait it is: below 0 a speed change that succeeded, 0-500 a steady run, 1000-1500 "
-             "a walk, 2000-2500 not steady, 2500-3000 a fall. A search over several rollouts (courses, "
-             "schedules) adds their J up.")
+             "a walk, 2000-2500 not steady, 2500-3000 a fall. A search over several courses takes their mean, "
+             "over several schedules (acceleration and deceleration) their sum.")
 
 
 def _num(v) -> float:
@@ -67,15 +67,16 @@ def _shown(folder: Path) -> str:
         return str(folder)
 
 
-def lines(folder: str | Path, max_rollouts: int = 6) -> list[str]:
-    """The summary of a result folder (or a file in it), one string per line; at most `max_rollouts`
-    rollout lines per search. ValueError naming the file when it is not a result folder."""
+def lines(folder: str | Path, max_rollouts: int = 6, max_searches: int = 8) -> list[str]:
+    """The summary of a result folder (or a file in it), one string per line; at most `max_searches`
+    searches (a sweep has 26) and `max_rollouts` rollout lines per search. ValueError naming the file when
+    it is not a result folder."""
     res = results.result_dir(folder)
     cfg = results.read_config(res)
     stored = results.read_measures(res).get("searches", [])
     specs = {s.label: s for per in cfg.scenario_specs() for s in per}
     out = [f"{cfg.name}: what the search found ({_shown(res)})"]
-    for i, s in enumerate(stored):
+    for i, s in enumerate(stored[:max_searches]):
         head = f"search {i}" + (f" (target {cfg.speeds[i]:.2f} m/s)" if cfg.search == "w"
                                 else f" ({cfg.search_label(i)})" if cfg.search_label(i) else "")
         words = BRANCH_WORDS.get(s["branch"], s["branch"])
@@ -88,6 +89,8 @@ def lines(folder: str | Path, max_rollouts: int = 6) -> list[str]:
             out.append(rollout_line(label, m, window))
         if len(rolls) > max_rollouts:
             out.append(f"  ... and {len(rolls) - max_rollouts} more rollouts (`neuromech replay` lists them all)")
+    if len(stored) > max_searches:
+        out.append(f"... and {len(stored) - max_searches} more searches (`neuromech replay` lists them all)")
     if not stored:
         out.append("no best_measures.json yet: the search has not finished a generation")
     d = _shown(res)
