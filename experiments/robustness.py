@@ -32,13 +32,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from experiments.robustness_report import (  # noqa: F401  (re-exported: callers import them from here)
-    _f, _fmt, _thresholds_json, markdown, speed_change_rows, speed_change_table)
+    CONDITIONS, SETTLE, T_SIM, _f, _fmt, _thresholds_json, markdown, speed_change_rows, speed_change_table)
 
 DEFAULT_SEEDS = tuple(range(1000, 1010))  # terrain seeds no packaged search uses (they use 0)
 K_SPEEDS = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)  # m/s, default commanded speeds of a K or dc result
-T_SIM = 10.0  # s, each robustness rollout (the w searches' length)
-SETTLE = 4.0  # s, v_avg over [4, 10] s
-CONDITIONS = ("unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough", "noisy_rough")
 SWITCH_JITTER = 0.4  # s, the switch_phase conditions (speed changes only): about one stride at 2.4 m/s
 CHANGE_ONLY = ("switch_phase", "half_dt_switch_phase")
 NOISE = 0.01  # the noisy_rough condition's sensor noise (units of neuromech.sensors.noise_scale)

@@ -16,8 +16,7 @@ import argparse
 import math
 from pathlib import Path
 
-from experiments.robustness import CONDITIONS, SETTLE, T_SIM, run_result
-from experiments.robustness_report import markdown, speed_change_rows, speed_change_table
+from experiments.robustness_report import CONDITIONS, SETTLE, T_SIM, markdown, speed_change_rows, speed_change_table
 
 
 def _floats(s: str) -> list[float]:
@@ -112,6 +111,7 @@ def cmd_robustness(args) -> int:
         print(rc.markdown(report))
         _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
         return 0
+    from experiments.robustness import run_result
     sm = False if args.speedmap == "none" else args.speedmap
     report, files = run_result(args.result, speeds=args.speeds, seeds=args.seeds, t_sim=args.t_sim,
                                settle=args.settle,

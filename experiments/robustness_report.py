@@ -15,6 +15,12 @@ import math
 from pathlib import Path
 from typing import Sequence
 
+# the robustness rollouts' defaults live here, not in experiments.robustness (which re-exports them), so
+# that the command line reads them without importing NumPy (`neuromech --help`)
+T_SIM = 10.0  # s, each robustness rollout (the w searches' length)
+SETTLE = 4.0  # s, v_avg over [4, 10] s
+CONDITIONS = ("unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough", "noisy_rough")
+
 
 def _fmt(x, spec: str = "+.3f") -> str:
     return "–" if x is None else format(x, spec)
