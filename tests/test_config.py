@@ -42,7 +42,7 @@ def test_lookup_by_name_and_by_path_give_the_same_config():
     by_name = config.load("smoke")
     by_path = config.load(config.CONFIG_DIR / "smoke.toml")
     assert by_name == by_path
-    assert by_name.population == 8 and by_name.generations == 3 and by_name.t_sim == 1.5
+    assert by_name.population == 8 and by_name.generations == 8 and by_name.t_sim == 3.0
     assert by_name.terrain.kind == "flat"
 
 

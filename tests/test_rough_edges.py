@@ -108,10 +108,19 @@ def test_importing_the_environment_prints_nothing():
     assert "Failed to import warp" not in r.stdout + r.stderr
 
 
+def _make_run(*args: str) -> str:
+    """The command `make run ARGS...` would execute (make -n, the venv stamp taken as built)."""
+    out = subprocess.run(["make", "-n", "-o", ".venv/.installed", "run", *args], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    return next(line for line in out.splitlines() if "neuromech run" in line)
+
+
 def test_make_run_can_run_twice_and_its_output_is_ignored():
-    make = (ROOT / "Makefile").read_text()
-    assert "RUN_FLAGS = $(if $(filter smoke,$(CONFIG)),--overwrite,)" in make  # only the smoke run is replaced
-    assert "neuromech run $(CONFIG) $(RUN_FLAGS)" in make
+    assert _make_run().split("neuromech run", 1)[1].split() == ["smoke", "--overwrite"]  # smoke is replaced
+    assert "--overwrite" not in _make_run("CONFIG=w_3ms_rough")  # any other result is refused, not replaced
+    assert _make_run("CONFIG=w_3ms_rough", "OUT=/tmp/x").split("neuromech run", 1)[1].split() == [
+        "w_3ms_rough", "--out", "/tmp/x"]
+    assert "--overwrite" not in _make_run("ARGS=--resume")  # a resumed smoke run keeps its checkpoints
     ignored = subprocess.run(["git", "check-ignore", "-q", "results/smoke/best_w.json"], cwd=ROOT)
     assert ignored.returncode == 0
 
