@@ -19,11 +19,11 @@ def print_tables(res: dict) -> None:
     if rows:
         print(f"\nfull closed-loop step, scan of {rows[0]['steps']} steps, dt {rows[0]['dt'] * 1e3:g} ms, "
               f"median of {meta['repeats']}")
-        hdr = (f"{'batch':>6} {'unroll':>6} {'compile_s':>9} {'run_s':>8} {'us/bstep':>9} {'us/envstep':>10} "
+        hdr = (f"{'implementation':<18} {'batch':>6} {'unroll':>6} {'compile_s':>9} {'run_s':>8} {'us/bstep':>9} {'us/envstep':>10} "
                f"{'envsteps/s':>11} {'sim s/s':>9} {'peakMiB':>8} {'kern/step':>9} {'done':>5}")
         print(hdr)
         for r in rows:
-            print(f"{r['batch']:>6} {r['unroll']:>6} {r['compile_s']:>9.2f} {r['run_s']:>8.3f} "
+            print(f"{r.get('implementation', 'jax'):<18} {r['batch']:>6} {r['unroll']:>6} {r['compile_s']:>9.2f} {r['run_s']:>8.3f} "
                   f"{r['us_per_batched_step']:>9.1f} {r['us_per_env_step']:>10.3f} {r['env_steps_per_s']:>11.3g} "
                   f"{r['sim_s_per_wall_s']:>9.1f} {_fmt(_mib(r['peak_mem_bytes']), '8.1f'):>8} "
                   f"{_fmt(r['kernels_per_step'], '9.0f'):>9} {r['frac_done']:>5.2f}")

@@ -15,6 +15,9 @@ implementation must pay for the skeleton alone.
     python benchmarks/bench_step.py --batches 64,1088 --unroll 1,4 --out results.json --label h100
     python benchmarks/bench_step.py --profile-stages     # physics / skeleton / delays / controller / full
     python benchmarks/bench_step.py --count-kernels      # kernels per scan step from the compiled HLO
+    python benchmarks/bench_step.py --backend fused --batches 64,192 --w results/paper/runner_3ms/best_w.json
+                                                         # the fused kernel (envs/fused) and, same run,
+                                                         # the JAX planar step on the same inputs
 
 Timing: one warm-up call, then the median of --repeats (>= 3) calls, each ended by
 `block_until_ready`. Each call continues from the state the previous one returned (the carry is
@@ -71,7 +74,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--unroll", type=_ints, default=[1], help="scan unroll, or a comma list to sweep (default 1)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per row, median reported (default 5; quick 3)")
     p.add_argument("--dt", type=float, default=5e-4)
-    p.add_argument("--backend", choices=("mjx", "planar"), default="mjx", help="skeleton dynamics backend")
+    p.add_argument("--backend", choices=("mjx", "planar", "fused"), default="mjx",
+                   help="skeleton dynamics backend; fused: the numba kernel of envs/fused beside the JAX planar step")
+    p.add_argument("--fused-target", choices=("cpu", "gpu"), default="cpu",
+                   help="with --backend fused: the numba CPU kernel or the numba-cuda GPU kernel (state kept on the GPU)")
+    p.add_argument("--w", type=str, default=None,
+                   help="a w file (wparams.save) to perturb per member instead of the default w (a gait that runs)")
     p.add_argument("--out", type=str, default=None, help="write all results as JSON here")
     p.add_argument("--label", type=str, default="", help="free text stored with the results")
     p.add_argument("--platform", type=str, default=None,
@@ -287,7 +295,7 @@ def _mem_analysis(compiled) -> dict | None:
 class Env:
     """The environment's scenario columns (`envs.rollout.Columns`, one column) and per-member inputs."""
 
-    def __init__(self, dt: float, backend: str = "mjx"):
+    def __init__(self, dt: float, backend: str = "mjx", w_path: str | None = None):
         import jax
         import jax.numpy as jnp
         import numpy as np
@@ -302,7 +310,7 @@ class Env:
         self.ec = self.cols.ec
         self.sc = jax.tree_util.tree_map(lambda x: x[0], self.cols.scen)
         self.s0 = jax.tree_util.tree_map(lambda x: x[0], self.cols.s0)
-        self.w0 = np.asarray(wparams.defaults(), np.float64)
+        self.w0 = np.asarray(wparams.load(w_path) if w_path else wparams.defaults(), np.float64)
         self.lo, self.hi = wparams.lower(), wparams.upper()
         self.jnp, self.np = jnp, np
 
@@ -435,6 +443,61 @@ def bench_rollout(env: Env, batch: int, unroll: int, args, cache_counts) -> dict
     }
     del state, s_end, compiled
     return row
+
+
+def bench_fused(env: Env, batch: int, args) -> dict:
+    """The fused kernel (`envs.fused`, numba on the CPU) on the inputs `bench_rollout` uses at this batch:
+    each timed call advances the members args.steps steps from where the last call left them."""
+    import numpy as np
+    from envs import fused
+    from envs.fused import compile as fc, host
+
+    w, dc, s = env.inputs(batch)
+    cf, ci = host.consts(env.ec)
+    rows = host.pack_state(s)
+    W = np.ascontiguousarray(np.asarray(w, np.float32)[:, None, :])
+    DC = np.ascontiguousarray(np.asarray(dc, np.float32))
+    col = np.zeros(batch, np.int64)
+    cols = fused._columns(env.cols.scen)
+    t0 = time.perf_counter()
+    if args.fused_target == "gpu":
+        from numba import cuda
+        kernel = fc.gpu()
+        one = [cuda.to_device(np.ascontiguousarray(a)) for a in (cf, ci, W[:1], DC[:1], col[:1], *cols,
+                                                                  *(r[:1] for r in rows))]
+        kernel[1, 1](*one, 1)
+        cuda.synchronize()
+        d = [cuda.to_device(a) for a in (cf, ci, W, DC, col, *cols, *rows)]
+        threads = 64
+        blocks = (batch + threads - 1) // threads
+
+        def call():
+            kernel[blocks, threads](*d, args.steps)
+            cuda.synchronize()
+    else:
+        run = fc.cpu()
+        run(cf, ci, W[:1], DC[:1], col[:1], *cols, *(a[:1].copy() for a in rows), 1)
+
+        def call():
+            run(cf, ci, W, DC, col, *cols, *rows, args.steps)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    call()
+    warm_s = time.perf_counter() - t0
+    run_s, times = _median_time(call, args.repeats)
+    if args.fused_target == "gpu":
+        for a, da in zip(rows, d[13:]):
+            da.copy_to_host(a)
+    import numba
+    n = batch * args.steps
+    return {"kind": "rollout", "implementation": f"fused (numba {args.fused_target.upper()})", "batch": batch, "unroll": 1,
+            "steps": args.steps, "dt": env.dt, "lower_s": 0.0, "compile_s": compile_s, "cache_hit": None,
+            "warmup_s": warm_s, "run_s": run_s, "run_s_all": times, "run_s_min": min(times),
+            "us_per_batched_step": run_s / args.steps * 1e6, "us_per_env_step": run_s / n * 1e6,
+            "env_steps_per_s": n / run_s, "sim_s_per_wall_s": n * env.dt / run_s, "peak_mem_bytes": None,
+            "bytes_in_use": None, "kernels_per_step": None, "numba": numba.__version__,
+            "numba_threads": numba.get_num_threads(), "frac_done": float(np.mean(rows[1][:, -1] != 0)),
+            "all_finite": bool(np.all(np.isfinite(rows[0]))), "t_end_s": float(rows[1][:, -2].max()) * env.dt}
 
 
 # ------------------------------------------------------------------------------- stage profiling
@@ -707,7 +770,7 @@ def main(argv=None) -> int:
     import mujoco
 
     dev = jax.devices()[0]
-    cmd = " ".join(shlex.quote(x) for x in [sys.executable, *sys.argv]) if argv is None else \
+    cmd = " ".join(shlex.quote(x) for x in ["python", *sys.argv]) if argv is None else \
         " ".join(shlex.quote(x) for x in ["bench_step.py", *argv])
     res = {
         "meta": {
@@ -717,7 +780,7 @@ def main(argv=None) -> int:
             "jaxlib": getattr(__import__("jaxlib"), "__version__", None),
             "mujoco": mujoco.__version__, "mujoco_mjx": _version("mujoco-mjx"),
             "backend": jax.default_backend(), "device_kind": dev.device_kind, "n_devices": jax.device_count(),
-            "cpu_count": os.cpu_count(), "x64": _x64(jax),
+            "cpu_count": os.cpu_count(), "cpu_model": _cpu_model(), "numba": _version("numba"), "x64": _x64(jax),
             "loadavg_at_start": _loadavg(),
             "cache_dir": None if args.no_cache else args.cache_dir, "repeats": args.repeats,
             "steps": args.steps, "dt": args.dt, "quick": args.quick,
@@ -733,7 +796,7 @@ def main(argv=None) -> int:
             pathlib.Path(args.out).write_text(json.dumps(res, indent=1, default=_json_default))
 
     common = {k: res["meta"][k] for k in ("device_kind", "backend", "jax", "mujoco", "date", "command", "label")}
-    env = Env(args.dt, args.backend)
+    env = Env(args.dt, "planar" if args.backend == "fused" else args.backend, args.w)
     res["state_bytes"] = env.state_bytes()
     res["state_breakdown"] = env.state_breakdown()
 
@@ -741,13 +804,26 @@ def main(argv=None) -> int:
         for b in args.batches:
             for u in args.unroll:
                 try:
-                    row = bench_rollout(env, b, u, args, cache_counts)
+                    row = {**bench_rollout(env, b, u, args, cache_counts), "implementation": "jax"}
                 except Exception as e:  # noqa: BLE001 -- e.g. out of memory: keep the other rows
                     row = {"kind": "rollout", "batch": b, "unroll": u, "error": f"{type(e).__name__}: {e}"[:2000]}
                     print(f"batch {b} unroll {u}: {row['error'][:300]}", file=sys.stderr)
                 res["rows"].append({**row, **common})
                 if "error" not in row:
                     print(f"  batch {b:>6} unroll {u}: compile {row['compile_s']:.1f} s, "
+                          f"{row['us_per_batched_step']:.1f} us/batched step, {row['env_steps_per_s']:.3g} env-steps/s",
+                          flush=True)
+                dump()
+            if args.backend == "fused":
+                try:
+                    row = bench_fused(env, b, args)
+                except Exception as e:  # noqa: BLE001 -- keep the JAX rows of this run
+                    row = {"kind": "rollout", "implementation": "fused", "batch": b, "unroll": 1,
+                           "error": f"{type(e).__name__}: {e}"[:2000]}
+                    print(f"batch {b} fused: {row['error'][:300]}", file=sys.stderr)
+                res["rows"].append({**row, **common})
+                if "error" not in row:
+                    print(f"  batch {b:>6} fused: compile/load {row['compile_s']:.1f} s, "
                           f"{row['us_per_batched_step']:.1f} us/batched step, {row['env_steps_per_s']:.3g} env-steps/s",
                           flush=True)
                 dump()
@@ -784,6 +860,16 @@ def _x64(jax) -> bool:
         return bool(jax.config.read("jax_enable_x64"))
     except Exception:  # noqa: BLE001
         return bool(getattr(jax.config, "jax_enable_x64", False))
+
+
+def _cpu_model():
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
 
 
 def _loadavg():

@@ -45,11 +45,32 @@ def _broadcast(w, dc, scen, s0):
             col, rows, (P, C))
 
 
-def _run(ec, w, dc, scen, s0, n_steps):
+def run_gpu(cf, ci, W, DC, col, cols, rows, n_steps: int, threads: int = 64, chunk: int | None = None) -> None:
+    """The same rollout on an NVIDIA GPU (`envs.fused.compile.gpu`, one thread per member), in place on
+    the host rows; chunk: steps per launch (default all)."""
+    from numba import cuda
+    from envs.fused import compile as fc
+    kernel = fc.gpu()
+    d = [cuda.to_device(a) for a in (cf, ci, W, DC, col, *cols, *rows)]
+    blocks = (rows[0].shape[0] + threads - 1) // threads
+    left = int(n_steps)
+    while left > 0:
+        k = left if chunk is None else min(chunk, left)
+        kernel[blocks, threads](*d, k)
+        left -= k
+    cuda.synchronize()
+    for a, da in zip(rows, d[13:]):
+        da.copy_to_host(a)
+
+
+def _run(ec, w, dc, scen, s0, n_steps, target: str = "cpu"):
     cf, ci = host.consts(ec)
     W, DC, col, rows, lead = _broadcast(w, dc, scen, s0)
-    from envs.fused import compile as fc
-    fc.cpu()(cf, ci, W, DC, col, *_columns(scen), *rows, int(n_steps))
+    if target == "gpu":
+        run_gpu(cf, ci, W, DC, col, _columns(scen), rows, n_steps)
+    else:
+        from envs.fused import compile as fc
+        fc.cpu()(cf, ci, W, DC, col, *_columns(scen), *rows, int(n_steps))
     return rows, lead
 
 
@@ -63,9 +84,10 @@ def evaluate(ec, w, dc, scen, s0, n_steps: int):
     return host.unpack_measures(rows[4], rows[5], like, lead)
 
 
-def rollout_state(ec, w, dc, scen, s0, n_steps: int):
-    """The final EnvState rows (pop * n_sc,) after n_steps, member-major as `evaluate`'s rows."""
-    rows, lead = _run(ec, w, dc, scen, s0, n_steps)
+def rollout_state(ec, w, dc, scen, s0, n_steps: int, target: str = "cpu"):
+    """The final EnvState rows (pop * n_sc,) after n_steps, member-major as `evaluate`'s rows; target
+    "cpu" (numba) or "gpu" (numba-cuda, or its simulator under NUMBA_ENABLE_CUDASIM=1)."""
+    rows, lead = _run(ec, w, dc, scen, s0, n_steps, target)
     like = jax.tree_util.tree_map(lambda x: np.broadcast_to(x[:1], (lead[0] * lead[1],) + np.shape(x)[1:]), s0)
     return host.unpack_state(*rows, like)
 

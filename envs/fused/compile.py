@@ -75,31 +75,34 @@ def cpu():
     return numba.njit(f, parallel=True, cache=True, error_model="numpy")
 
 
+def kernel_gpu(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, RE, MF, MI, n_steps):
+    """The GPU kernel of the same rollout (compiled over the kernel's namespace by `gpu`): one thread per
+    member, its scratch in local memory."""
+    b = cuda.grid(1)  # noqa: F821  (numba.cuda, in the compiled namespace)
+    if b >= SF.shape[0]:
+        return
+    wk = cuda.local.array(N_WK, np.float64)  # noqa: F821
+    wi = cuda.local.array(N_WI, np.int64)  # noqa: F821
+    q = cuda.local.array(9, np.float64)  # noqa: F821
+    v = cuda.local.array(9, np.float64)  # noqa: F821
+    for i in range(N_WK):  # noqa: F821
+        wk[i] = 0.0
+    for i in range(N_WI):  # noqa: F821
+        wi[i] = 0
+    S = VT.shape[1]
+    c = COL[b]
+    rollout_member(cf, ci, W[b], DC[b], VT[c], SS[c], WS[c], WE[c], PF[c], PS[c], PE[c], TER[c], S,  # noqa: F821
+                   SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi)
+
+
 @functools.lru_cache(maxsize=None)
 def gpu():
-    """The GPU kernel of the same rollout: `kernel[blocks, threads](same arguments as `cpu()`)`, one
-    thread per member, its scratch in local memory."""
+    """`kernel_gpu` compiled for the GPU: `gpu()[blocks, threads](same arguments as run_cpu)`."""
     from numba import cuda
     import numpy as np
 
     ns = _namespace(lambda f: cuda.jit(device=True)(f))
-    member = ns["rollout_member"]
-    n_wk, n_wi = ns["N_WK"], ns["N_WI"]
-
-    @cuda.jit
-    def kernel(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, RE, MF, MI, n_steps):
-        b = cuda.grid(1)
-        if b >= SF.shape[0]:
-            return
-        wk = cuda.local.array(n_wk, np.float64)
-        wi = cuda.local.array(n_wi, np.int64)
-        q = cuda.local.array(9, np.float64)
-        v = cuda.local.array(9, np.float64)
-        for i in range(n_wk):
-            wk[i] = 0.0
-        S = VT.shape[1]
-        c = COL[b]
-        member(cf, ci, W[b], DC[b], VT[c], SS[c], WS[c], WE[c], PF[c], PS[c], PE[c], TER[c], S,
-               SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi)
-
-    return kernel
+    ns.update(np=np, cuda=cuda)
+    f = types.FunctionType(kernel_gpu.__code__, ns, "kernel_gpu")
+    f.__qualname__, f.__module__ = kernel_gpu.__qualname__, kernel_gpu.__module__
+    return cuda.jit(f)

@@ -1,0 +1,51 @@
+#!/usr/bin/env python
+"""Markdown rows of the fused kernel's benchmarks for RESULTS.md, from the committed JSON files
+(`bench_step.py --backend fused ... --out`, `fused_ab.py --out`): generated, not retyped.
+
+    python benchmarks/fused_report.py benchmarks/data/fused_cpu_2026-12-22.json benchmarks/data/fused_ab_2026-12-22.json
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+
+def bench_rows(d: dict) -> list[str]:
+    m = d["meta"]
+    out = [f"{m['date']}, {m.get('cpu_model')} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the "
+           f"start), jax {m['jax']}, numba {m.get('numba')}, {m['steps']}-step calls, median of {m['repeats']}. "
+           f"Command: `{m['command']}`", "",
+           "| implementation | batch | µs per batched step | µs per env-step | simulated s / wall s | members fallen |",
+           "|---|---|---|---|---|---|"]
+    for r in d["rows"]:
+        if "error" in r:
+            out.append(f"| {r.get('implementation')} | {r['batch']} | error: {r['error'][:80]} | | | |")
+            continue
+        out.append(f"| {r.get('implementation', 'jax')} | {r['batch']} | {r['us_per_batched_step']:.1f} | "
+                   f"{r['us_per_env_step']:.2f} | {r['sim_s_per_wall_s']:.1f} | {r['frac_done']:.2f} |")
+    return out
+
+
+def ab_rows(d: dict) -> list[str]:
+    m = d["meta"]
+    out = [f"{m['date']}, {m['cpu_model']} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the start, "
+           f"{m['loadavg_at_end'][0]:.1f} at the end), jax {m['jax']}, numba {m['numba']} ({m['numba_threads']} threads), "
+           f"{m['pairs']} interleaved pairs of {m['steps']}-step calls, medians. Command: `{m['command']}`", "",
+           "| batch | JAX µs per env-step | fused µs per env-step | JAX / fused | fused simulated s / wall s |",
+           "|---|---|---|---|---|"]
+    for r in d["rows"]:
+        out.append(f"| {r['batch']} | {r['jax_us_per_env_step']:.2f} | {r['fused_us_per_env_step']:.2f} | "
+                   f"{r['speedup']:.2f} | {r['fused_sim_s_per_wall_s']:.1f} |")
+    return out
+
+
+def main(paths: list[str]) -> int:
+    for p in paths:
+        d = json.load(open(p))
+        print("\n".join(ab_rows(d) if "pairs" in d["meta"] else bench_rows(d)))
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
