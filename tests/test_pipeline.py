@@ -118,8 +118,10 @@ def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_p
         assert {k: v["path"] for k, v in d["inputs"].items()} == dict(st.inputs), st.name
         pinned = out / st.name / "init" / "pinned.json"
         if st.kind == "run" and st.inputs:  # the run copied its [init] from the stage before
-            srcs = json.dumps(json.loads(pinned.read_text()))
-            assert all(p.split("/")[0] in srcs for p in st.inputs.values()), st.name
+            pins = json.loads(pinned.read_text())
+            for k, p in st.inputs.items():
+                src = pins[k]["source"]
+                assert any(s.rstrip("/").endswith(f"/paper/{p}") for s in ([src] if isinstance(src, str) else src)), st.name
     text = report.render(out, pipe)
     assert text.count("**smoke**") >= 9 and "not run" not in text.split("## Stages")[1]
 

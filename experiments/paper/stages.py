@@ -220,7 +220,7 @@ def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, in
     changes on their own schedules), then the same under each CPU ISA of the budget."""
     bud = pipe.budget(budget_name)
     seeds, conds, isas = str(bud["robustness_seeds"]), ",".join(bud["robustness_conditions"]), list(bud["isas"])
-    smap = inputs.get("speedmap")
+    smap = inputs["speedmap"] / "speedmap.json" if "speedmap" in inputs else None  # a converged map only
     ran = {}
     for name, res in inputs.items():
         if name == "speedmap":
