@@ -6,8 +6,12 @@
    roundoff 6e-8) through ~10^4 dependent operations (8 muscle substeps, 4 active-set rounds of a 9 x 9
    solve whose condition number reaches ~10^3 under a loaded foot), the kernel float64 rounded to float32
    once per step; the two differ by 1e-6 to 1e-5 of a field's scale here, while a wrong term, sign or
-   index moves a field by far more than 1e-3 of its scale. Discrete fields (contact latches, controller
-   phases, touch-down counts) must be equal.
+   index moves a field by far more than 1e-3 of its scale. The joint velocities get 1e-3: a loaded foot's
+   velocity comes out of a system whose contact damping dt b is 10^3-10^4 times the foot's inertia
+   (docs/model.md, "Dot precision"), so float32 rounding is amplified there; the JAX step itself moves
+   an ankle rate by 1.2e-4 of the field's scale between XLA:CPU ISAs (SSE4_2 against AVX2, 2026-12-22),
+   against 3e-6 between the kernel and JAX on AVX2. Discrete fields (contact latches, controller phases,
+   touch-down counts) must be equal.
 2. A committed gait (`results/paper/runner_3ms`) over 10 s on flat ground and on a rough course it was
    not searched on: same branch, not fallen, and its measures within MEAS_TOL of the JAX step's, stored
    in `tests/test_fused_reference.json` (`python tests/test_fused.py --write-reference` regenerates it
@@ -40,6 +44,7 @@ from neuromech import wparams  # noqa: E402
 RUNNER = ROOT / "results" / "paper" / "runner_3ms" / "best_w.json"
 REFERENCE = pathlib.Path(__file__).resolve().parent / "test_fused_reference.json"
 RTOL, ATOL = 1e-4, 1e-6
+RTOL_FIELD = {".phys.qvel": 1e-3}  # see the module docstring
 T_END, SETTLE, V = 10.0, 4.0, 3.0
 MEAS_TOL = {"v_avg": 0.02, "step_len_mean": 0.01, "grf_peak": 0.1}  # m/s, m, BW
 C_E_RTOL = 0.01
@@ -125,7 +130,7 @@ def test_one_step_from_random_states_matches_the_jax_step_in_every_field(ec):
             continue
         scale = np.max(np.abs(a[fin]))
         err = np.max(np.abs(a[fin] - b[fin]))
-        assert err <= RTOL * scale + ATOL, f"{name}: max |fused - jax| = {err:.3g} of scale {scale:.3g}"
+        assert err <= RTOL_FIELD.get(name, RTOL) * scale + ATOL, f"{name}: max |fused - jax| = {err:.3g} of scale {scale:.3g}"
 
 
 def _specs():
