@@ -104,7 +104,7 @@ def test_the_committed_reproduction_table_is_what_the_results_give():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("NEUROMECH_PIPELINE_SMOKE"),
-                    reason="about 15 min on 2 cores: set NEUROMECH_PIPELINE_SMOKE=1 (docs/REPRODUCTION.md)")
+                    reason="about 20 min on the shared 2-core CPU (2026-12-22): set NEUROMECH_PIPELINE_SMOKE=1")
 def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_path):
     out = tmp_path / "paper"
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"))

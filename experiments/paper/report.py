@@ -138,7 +138,8 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
              "- Running it: `neuromech reproduce --budget paper` runs every stage into `results/paper/` (a stage "
              "stopped by its time budget exits 3 and `--resume` continues it, as `neuromech run --max-minutes`); "
              "`--stage NAME` runs one; `--budget smoke --out DIR` runs the whole chain on tiny budgets "
-             "(`NEUROMECH_PIPELINE_SMOKE=1 pytest tests/test_pipeline.py`).", "",
+             "(`NEUROMECH_PIPELINE_SMOKE=1 pytest tests/test_pipeline.py`; about 20 min on a shared 2-core CPU, one compile "
+             "per stage, so it is not part of `make test`).", "",
              "| paper item | paper | ours | status | counted | command | machine, wall time, date | budget |",
              "|---|---|---|---|---|---|---|---|"]
     last = None
