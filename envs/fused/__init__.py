@@ -5,7 +5,7 @@
 tests). The start states are the JAX reset's (`envs.rollout.reset`), so both implementations begin
 from the same numbers. The JAX step stays the definition of the plant (docs/model.md,
 "Implementations"): this kernel is the same model written per member in scalar code (`envs.fused.body`,
-`ctrl`, `meas`, `loop`), compiled with numba for the CPU (`envs.fused.compile.cpu`) and for NVIDIA GPUs
+`solve`, `ctrl`, `meas`, `loop`), compiled with numba for the CPU (`envs.fused.compile.cpu`) and for NVIDIA GPUs
 (`envs.fused.compile.gpu`). It covers the planar skeleton with one plant step per dt and no sensor noise;
 other constants are refused with a one-line error (`envs.fused.host.check`).
 """

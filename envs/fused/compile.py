@@ -1,4 +1,4 @@
-"""One source, two targets: the device functions of `envs.fused.{body,ctrl,meas,loop}` compiled with
+"""One source, two targets: the device functions of `envs.fused.{body,solve,ctrl,meas,loop}` compiled with
 numba for the CPU (`njit`, members over cores with `prange`) or for an NVIDIA GPU (`cuda.jit`, one
 thread per member).
 
@@ -13,7 +13,7 @@ import os
 import pathlib
 import types
 
-MODULES = ("envs.fused.body", "envs.fused.ctrl", "envs.fused.meas", "envs.fused.loop")
+MODULES = ("envs.fused.body", "envs.fused.solve", "envs.fused.ctrl", "envs.fused.meas", "envs.fused.loop")
 
 
 def _namespace(decorate) -> dict:

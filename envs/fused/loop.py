@@ -14,8 +14,9 @@ import numpy as np
 
 from envs.fused.body import (
     ACT, ANCH, FMTU, FN, FSUM, FT, JHX, LCE, LCN, LMTU, P, PHI, PV, RR, SL, STICK_N, TAU, TOUCH_N, VCN, VN,
-    BIAS, advance_muscles, build_rows, contact_law, implicit_step, inner, joint_torques, limit_law,
-    mass_bias, mtu_geometry, muscle_out, points, terrain_height)
+    BIAS, advance_muscles, contact_law, inner, joint_torques, limit_law, mtu_geometry, muscle_out, points,
+    terrain_height)
+from envs.fused.solve import build_rows, implicit_step, mass_bias
 from envs.fused.ctrl import SAMPLE, SENS, STIM, STIMM, STN, control, met_power, WK_CTRL, WI_CTRL
 from envs.fused.layout import (
     C_DT, C_WEIGHT, I_AFF, I_EFF, I_N_AFF, I_N_EFF, I_N_MUS_SUB, M_V_STEP, MI_FALLEN, N_SIG, S_ACT,

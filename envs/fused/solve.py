@@ -1,0 +1,232 @@
+"""Scalar device functions of the fused step, part 2: the planar skeleton's mass matrix and bias, the small
+dense solves, and the one-sided implicit step (`neuromech.planar`, `neuromech.dense`, `neuromech.implicit`).
+Same conventions as `envs.fused.body`, whose scratch offsets they use.
+"""
+from __future__ import annotations
+
+import math
+
+from envs.fused.body import (
+    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, JB, JC, JJ, MM, MU, ON, PFREE, RR, SL, TERM, UU,
+    VN, XX, _start, _term)
+from envs.fused.layout import C_G, C_INER, C_MASS, C_SEG, SEG_FCX, SEG_FCZ, SEG_HAT_COM, SEG_L_SH, SEG_L_TH, SEG_SH_COM, SEG_TH_COM
+
+
+# ------------------------------------------------------------------ planar.mass_and_bias
+def _body_chain(cf, q, qd, b, wk):
+    """CoM of body b (trunk, thigh_r, shank_r, foot_r, thigh_l, ...) with its jacobian in wk[JB + 18 b]
+    and J-dot q-dot in wk[ACC + 2 b] (`planar.com_positions` and its derivatives)."""
+    jo = JB + 18 * b
+    _start(q, qd, wk, jo, wk)
+    if b == 0:
+        _term(q, qd, 0, 0, 0.0, cf[C_SEG + SEG_HAT_COM], wk, jo, wk)
+    else:
+        leg = (b - 1) // 3
+        lev = (b - 1) % 3 + 1
+        if lev == 1:
+            _term(q, qd, leg, 1, 0.0, -cf[C_SEG + SEG_TH_COM], wk, jo, wk)
+        else:
+            _term(q, qd, leg, 1, 0.0, -cf[C_SEG + SEG_L_TH], wk, jo, wk)
+            if lev == 2:
+                _term(q, qd, leg, 2, 0.0, -cf[C_SEG + SEG_SH_COM], wk, jo, wk)
+            else:
+                _term(q, qd, leg, 2, 0.0, -cf[C_SEG + SEG_L_SH], wk, jo, wk)
+                _term(q, qd, leg, 3, cf[C_SEG + SEG_FCX], cf[C_SEG + SEG_FCZ], wk, jo, wk)
+    wk[ACC + 2 * b] = wk[TERM + 4]
+    wk[ACC + 2 * b + 1] = wk[TERM + 5]
+
+
+def _in_pitch(b, i):
+    """1.0 if generalised coordinate i enters the pitch of body b (`planar._E`)."""
+    if i == 2:
+        return 1.0
+    if b == 0 or i < 3:
+        return 0.0
+    leg = (b - 1) // 3
+    lev = (b - 1) % 3 + 1
+    return 1.0 if 3 + 3 * leg <= i < 3 + 3 * leg + lev else 0.0
+
+
+def mass_bias(cf, q, qd, wk):
+    """`planar.mass_and_bias`: M (9, 9) into wk[MM], the bias (9,) into wk[BIAS]."""
+    for b in range(7):
+        _body_chain(cf, q, qd, b, wk)
+    g = cf[C_G]
+    for i in range(9):
+        bi = 0.0
+        for b in range(7):
+            jo = JB + 18 * b
+            bi += cf[C_MASS + b] * (wk[jo + i] * wk[ACC + 2 * b] + wk[jo + 9 + i] * (wk[ACC + 2 * b + 1] + g))
+        wk[BIAS + i] = bi
+        for j in range(i, 9):
+            mij = 0.0
+            for b in range(7):
+                jo = JB + 18 * b
+                mij += cf[C_MASS + b] * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
+                mij += cf[C_INER + b] * _in_pitch(b, i) * _in_pitch(b, j)
+            wk[MM + 9 * i + j] = mij
+            wk[MM + 9 * j + i] = mij
+
+
+# ------------------------------------------------------------------ dense solves (neuromech.dense)
+def lu_solve_aug(wk, n):
+    """Solves the augmented (n, n + 1) system in wk[AA] by Gaussian elimination with partial pivoting
+    (LAPACK's `gesv`, as `jnp.linalg.solve` on the CPU); the solution into wk[XX]."""
+    w = n + 1
+    for k in range(n):
+        p = k
+        best = abs(wk[AA + w * k + k])
+        for r in range(k + 1, n):
+            v = abs(wk[AA + w * r + k])
+            if v > best:
+                best = v
+                p = r
+        if p != k:
+            for c in range(k, w):
+                t = wk[AA + w * k + c]
+                wk[AA + w * k + c] = wk[AA + w * p + c]
+                wk[AA + w * p + c] = t
+        piv = wk[AA + w * k + k]
+        for r in range(k + 1, n):
+            f = wk[AA + w * r + k] / piv
+            if f != 0.0:
+                for c in range(k + 1, w):
+                    wk[AA + w * r + c] -= f * wk[AA + w * k + c]
+    for k in range(n - 1, -1, -1):
+        s = wk[AA + w * k + n]
+        for c in range(k + 1, n):
+            s -= wk[AA + w * k + c] * wk[XX + c]
+        wk[XX + k] = s / wk[AA + w * k + k]
+
+
+def chol_solve_aug(wk, n):
+    """The same for a symmetric positive definite system (Cholesky, as `dense.solve_spd` on the CPU)."""
+    w = n + 1
+    for j in range(n):
+        s = wk[AA + w * j + j]
+        for k in range(j):
+            s -= wk[AA + w * j + k] * wk[AA + w * j + k]
+        d = math.sqrt(s)
+        wk[AA + w * j + j] = d
+        for i in range(j + 1, n):
+            s = wk[AA + w * i + j]
+            for k in range(j):
+                s -= wk[AA + w * i + k] * wk[AA + w * j + k]
+            wk[AA + w * i + j] = s / d
+    for i in range(n):  # L y = b
+        s = wk[AA + w * i + n]
+        for k in range(i):
+            s -= wk[AA + w * i + k] * wk[XX + k]
+        wk[XX + i] = s / wk[AA + w * i + i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = wk[XX + i]
+        for k in range(i + 1, n):
+            s -= wk[AA + w * k + i] * wk[XX + k]
+        wk[XX + i] = s / wk[AA + w * i + i]
+
+
+# ------------------------------------------------------------------ implicit.step
+def build_rows(wk):
+    """The 14 rows' jacobians wk[JJ] (`physics._rows`): 4 ground normals (the points' z rows), 6 stops
+    (sign s * INNER_SIGN on the joint's column), 4 ground tangentials (x rows)."""
+    for r in range(14):
+        for j in range(9):
+            wk[JJ + 9 * r + j] = 0.0
+    for i in range(4):
+        for j in range(9):
+            wk[JJ + 9 * i + j] = wk[JC + 18 * i + 9 + j]
+            wk[JJ + 9 * (10 + i) + j] = wk[JC + 18 * i + j]
+    for k in range(6):
+        sg = -1.0 if k % 3 == 1 else 1.0
+        wk[JJ + 9 * (4 + k) + 3 + k] = wk[SL + k] * sg
+
+
+def _solve_modes(wk, wi, h):
+    """`implicit._solve_modes` of the modes wi[ON], wk[CAP]: velocity into wk[XX], forces into wk[FF]."""
+    for r in range(10):
+        on = wi[ON + r] != 0
+        wk[CC + r] = wk[AN + r] if on else 0.0
+        wk[GG + r] = -wk[BN + r] if on else 0.0
+    for i in range(4):
+        free = wk[CAP + i] == 0.0
+        wk[CC + 10 + i] = wk[AT + i] if free else 0.0
+        wk[GG + 10 + i] = -wk[BT + i] if free else 0.0
+    for r in range(14):
+        g = wk[GG + r]
+        for j in range(9):
+            wk[GJ + 9 * r + j] = g * wk[JJ + 9 * r + j]
+        if r < 10:
+            wk[FF + r] = wk[CC + r]  # hc, (I + h) c
+    for i in range(4):
+        cpl = wk[CAP + i] * wk[MU + i]
+        for j in range(9):
+            wk[GJ + 9 * (10 + i) + j] += cpl * wk[GJ + 9 * i + j]
+        wk[FF + 10 + i] = wk[CC + 10 + i] + cpl * wk[CC + i]
+    for i in range(9):
+        bi = wk[PFREE + i]
+        for r in range(14):
+            jri = wk[JJ + 9 * r + i]
+            if jri != 0.0:
+                bi += h * jri * wk[FF + r]
+        wk[AA + 10 * i + 9] = bi
+        for j in range(9):
+            wk[AA + 10 * i + j] = wk[MM + 9 * i + j]
+        for r in range(14):
+            jri = wk[JJ + 9 * r + i]
+            if jri != 0.0:
+                for j in range(9):
+                    wk[AA + 10 * i + j] -= h * jri * wk[GJ + 9 * r + j]
+    lu_solve_aug(wk, 9)
+    for r in range(14):
+        s = wk[FF + r]
+        for j in range(9):
+            s += wk[GJ + 9 * r + j] * wk[XX + j]
+        wk[FF + r] = s
+
+
+def implicit_step(wk, wi, qvel, h, n_iter):
+    """`implicit.step` with M in wk[MM], r in wk[RR], the rows in wk[JJ], wk[AN]...: the end-of-step
+    velocity into wk[VN], the applied one-sided forces into wk[FN] (10,) and tangential ones into wk[FT]."""
+    for i in range(9):
+        s = 0.0
+        for j in range(9):
+            s += wk[MM + 9 * i + j] * qvel[j]
+        wk[PFREE + i] = s + h * wk[RR + i]
+    for r in range(10):
+        wi[ON + r] = 1 if wk[AN + r] > 0.0 else 0
+    for i in range(4):
+        wk[CAP + i] = 0.0
+    for _ in range(n_iter):
+        _solve_modes(wk, wi, h)
+        for r in range(14):
+            s = 0.0
+            for j in range(9):
+                s += wk[JJ + 9 * r + j] * wk[XX + j]
+            wk[UU + r] = s
+        for r in range(10):
+            ln = wk[AN + r] - wk[BN + r] * wk[UU + r]
+            wi[ON + r] = 1 if (wk[AN + r] > 0.0 and ln > 0.0) else 0
+        for i in range(4):
+            fn_c = wk[AN + i] - wk[BN + i] * wk[UU + i] if wi[ON + i] != 0 else 0.0
+            lt = wk[AT + i] - wk[BT + i] * wk[UU + 10 + i]
+            if abs(lt) > wk[MU + i] * fn_c:
+                wk[CAP + i] = 1.0 if lt > 0.0 else (-1.0 if lt < 0.0 else 0.0)
+            else:
+                wk[CAP + i] = 0.0
+    for r in range(10):
+        wk[FN + r] = max(wk[FF + r], 0.0)
+    for i in range(4):
+        lim = wk[MU + i] * wk[FN + i]
+        wk[FT + i] = min(max(wk[FF + 10 + i], -lim), lim)
+    for i in range(9):
+        bi = wk[PFREE + i]
+        for r in range(14):
+            jri = wk[JJ + 9 * r + i]
+            if jri != 0.0:
+                bi += h * jri * (wk[FN + r] if r < 10 else wk[FT + r - 10])
+        wk[AA + 10 * i + 9] = bi
+        for j in range(9):
+            wk[AA + 10 * i + j] = wk[MM + 9 * i + j]
+    chol_solve_aug(wk, 9)
+    for i in range(9):
+        wk[VN + i] = wk[XX + i]
