@@ -55,7 +55,9 @@ def provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
         d = json.loads(sj.read_text())
         bud = budget_text(res) if (res / "config.resolved.json").is_file() else "–"
         return (f"`neuromech reproduce --stage {stage} --budget {d['budget']}`",
-                f"{d['machine']}, {_minutes(d['wall_s'])}, {d['date']}", f"**{d['budget']}**: {bud}")
+                f"{d['machine']}, {_minutes(d['wall_s'])}, {d['date']}",
+                f"**{d['budget']}**: {bud}" + ("" if d["status"] == "done" else
+                                              ", stopped by its time budget (`--resume` continues it)"))
     lg = legacy.get(stage, {})
     hist = _history(res)
     wall = _minutes(max(float(r["wall_s"]) for r in hist)) if hist else lg.get("wall", "–")
@@ -160,7 +162,8 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
             lines.append(f"| {st.name} | – | {reads} | not run |")
             continue
         sj = folder / "stage.json"
-        at = json.loads(sj.read_text())["budget"] if sj.is_file() else "moved in"
+        d = json.loads(sj.read_text()) if sj.is_file() else None
+        at = "moved in" if d is None else d["budget"] + ("" if d["status"] == "done" else " (stopped, resumable)")
         lines.append(f"| {st.name} | `{shown_out}/{st.name}/` | {reads} | {at} |")
     lines += ["", "## Superseded", "",
               f"The CPU ladder route, the results of the body before the contact correction and the K searches "
