@@ -122,6 +122,9 @@ def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_p
             for k, p in st.inputs.items():
                 src = pins[k]["source"]
                 assert any(s.rstrip("/").endswith(f"/paper/{p}") for s in ([src] if isinstance(src, str) else src)), st.name
+        if st.kind != "run":  # a tool stage records the plant it simulated on (each upstream's)
+            subs = [out / st.name] if st.kind == "speedmap" else [out / st.name / k for k in st.inputs if k != "speedmap"]
+            assert all((s / "provenance.json").is_file() for s in subs), st.name
     text = report.render(out, pipe)
     assert text.count("**smoke**") >= 9 and "not run" not in text.split("## Stages")[1]
 

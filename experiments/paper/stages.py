@@ -179,6 +179,16 @@ def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_
 
 
 # ---------------------------------------------------------------- tool stages (the CLI commands)
+def _provenance(dest: Path, upstream: Path, wall_s: float) -> None:
+    """provenance.json of a tool stage's output (a speed map, figures, robustness reports): the plant of the
+    result it simulated (its stored config, on this host now) and what the tool cost."""
+    from experiments import provenance, results
+    cfg = results.read_config(upstream)
+    prov = provenance.record(dest, cfg, generations=0, wall_s=wall_s, process_s=wall_s, first_generation=0)
+    prov["notes"] = f"{dest.name}: a tool stage of experiments/paper/pipeline.toml on {rel(upstream)}"
+    checkpoint.write_atomic(dest / provenance.PROVENANCE_FILE, provenance.text(prov))
+
+
 def _cli(argv: list[str]) -> int:
     from experiments import cli
     args = cli.parser().parse_args(argv)
@@ -194,8 +204,10 @@ def _t_args(bud: Mapping[str, Any]) -> list[str]:
 
 def run_speedmap(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
     bud = pipe.budget(budget_name)
+    t0 = time.perf_counter()
     code = _cli(["speedmap", str(inputs["result"]), "--out", str(out / stage.name), "--targets",
                  str(bud["speedmap_targets"]), "--max-evals", str(bud["speedmap_evals"]), *_t_args(bud)])
+    _provenance(out / stage.name, inputs["result"], time.perf_counter() - t0)
     return {"converged": code == 0}
 
 
@@ -204,7 +216,9 @@ def run_figures(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, input
     bud = pipe.budget(budget_name)
     made = {}
     for name, figs in bud["figures"].items():
+        t0 = time.perf_counter()
         files = plots.plot_result(inputs[name], figs, t_sim=bud.get("t_sim"), out_dir=out / stage.name / name)
+        _provenance(out / stage.name / name, inputs[name], time.perf_counter() - t0)
         made[name] = sorted(f"fig{n}" for n in files)
     return {"figures": made}
 
@@ -235,10 +249,12 @@ def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, in
         if change:
             jobs.append(["robustness", str(res), "--change", "--out", str(dest), "--seeds", seeds,
                          "--conditions", conds])
+        t0 = time.perf_counter()
         for argv in jobs:
             _cli(argv)
             if isas:
                 _cli([*argv, "--isas", ",".join(isas)])
+        _provenance(dest, res, time.perf_counter() - t0)
         ran[name] = len(jobs)
     return {"robustness": ran, "isas": isas, "seeds": seeds, "conditions": list(bud["robustness_conditions"])}
 
