@@ -131,8 +131,9 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
              "- Status. " + R.TOLERANCE, "- " + R.ACCEL,
              f"- Counted: a speed or a strategy counts where at least {pipe.counting['min_fraction']:.0%} of its runs "
              "on the unseen ±2 cm courses (seeds 1000–1009) are on speed (Eq. (3a) success for a speed change), "
-             f"and under each CPU ISA ({', '.join(pipe.counting['isas'])}) the same fraction over the stage is at "
-             "least that (`neuromech robustness RESULT [--change] [--isas ...]`, `results/paper/robustness/`).",
+             f"and the same under each CPU ISA ({', '.join(pipe.counting['isas'])}); ISA runs made before 2026-12-22 "
+             "recorded only the stage's fraction per ISA, which the column gives beside the count "
+             "(`neuromech robustness RESULT [--change] [--isas ...]`, `results/paper/robustness/`).",
              "- Budget: `paper` is the paper's (w and K pop 64 × 400 generations, Δc pop 8 × 400, early stop "
              f"after {pipe.early_stop['patience']} generations without a gain of {pipe.early_stop['min_delta']} in "
              "any search's best J); `cpu` what fits a 2-core CPU; a folder \"moved in\" is the best committed "
