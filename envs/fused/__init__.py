@@ -11,10 +11,14 @@ other constants are refused with a one-line error (`envs.fused.host.check`).
 """
 from __future__ import annotations
 
+import threading
+
 import jax
 import numpy as np
 
 from envs.fused import host
+
+_CPU_LOCK = threading.Lock()
 
 
 def _columns(scen):
@@ -70,7 +74,9 @@ def _run(ec, w, dc, scen, s0, n_steps, target: str = "cpu"):
         run_gpu(cf, ci, W, DC, col, _columns(scen), rows, n_steps)
     else:
         from envs.fused import compile as fc
-        fc.cpu()(cf, ci, W, DC, col, *_columns(scen), *rows, int(n_steps))
+        run = fc.cpu()
+        with _CPU_LOCK:  # one kernel at a time: numba's default thread pool is not re-entrant, and the
+            run(cf, ci, W, DC, col, *_columns(scen), *rows, int(n_steps))  # blocks of --devices call from threads
     return rows, lead
 
 
