@@ -4,8 +4,8 @@ Restart r runs `optim.search.Search` with population pop0 * 2^r from the same st
 initial w; a new seed per restart), as evosax's `IPOPRestart` does with its default `copy_mean=False`,
 until it stagnates (the best-so-far J improved by less than `tol` over the last `stall` generations, a
 TolFun-like condition on our noiseless Eq. (2)) or `gens_max` generations pass. The best over all restarts
-is kept. Each finished restart is written to `restarts.json` in the output folder with its best w, so a
-stopped run resumes at the next restart (a restart cut off inside is run again from its start).
+is kept. Each restart is written to `restarts.json` in the output folder with the best w so far; one cut
+off by `--max-minutes` is written too (stopped "time") but runs again from its start on resume.
 
     python -m experiments.human_restarts CONFIG --out DIR [--restarts 3] [--pop0 P] [--stall 10]
         [--tol 0.01] [--gens-max 60] [--max-minutes M]
@@ -54,11 +54,11 @@ def ipop(problem, cols, *, pop0: int, sigma0: float, seed: int, restarts: int, s
                 break
         rec = dict(restart=r, population=pop, seed=seed + 1000 * r, generations=len(hist), best_J=hist[-1],
                    history=hist, best_z=np.asarray(st.best_z[0]).tolist(), stopped=why)
-        if why == "time":
-            return out  # cut inside: not recorded, it runs again on resume
-        out.append(rec)
         if on_restart is not None:
-            on_restart(rec)
+            on_restart(rec)  # a restart cut by the deadline is reported too (stopped "time")
+        if why == "time":
+            return out  # ... but not counted as done: it runs again on resume
+        out.append(rec)
     return out
 
 
@@ -82,6 +82,7 @@ def main(argv=None) -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     f = a.out / RESTARTS_FILE
     done = json.loads(f.read_text())["restarts"] if f.exists() else []
+    done = [r for r in done if r["stopped"] != "time"]  # a cut restart runs again
 
     def save(rec):
         allr = done_now + [rec]
@@ -91,7 +92,8 @@ def main(argv=None) -> None:
                                                                       restart=best["restart"]))
         f.write_text(json.dumps(dict(config=cfg.name, stall=a.stall, tol=a.tol, gens_max=a.gens_max,
                                      restarts=allr), indent=1) + "\n")
-        done_now.append(rec)
+        if rec["stopped"] != "time":
+            done_now.append(rec)
         print(f"[{cfg.name}] restart {rec['restart']} pop {rec['population']}: {rec['generations']} generations, "
               f"best J {rec['best_J']:.4g} ({rec['stopped']})", flush=True)
 

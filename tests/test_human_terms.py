@@ -169,3 +169,13 @@ def test_ipop_doubles_the_population_each_restart_and_keeps_records():
     # a resumed run continues after the recorded restarts (here: nothing left to run)
     assert ipop(problem, cols_of(problem), pop0=4, sigma0=0.1, seed=0, restarts=2, stall=3, tol=1e-4,
                 gens_max=8, evaluate=ev, done=recs) == recs
+
+
+def test_a_restart_cut_by_the_deadline_is_reported_but_not_counted_done():
+    from experiments.human_restarts import ipop
+    from fakes import stand_in
+    from test_search import W_STAR, cols_of, sphere_evaluate, w_problem
+    problem, seen = w_problem(), []
+    recs = ipop(problem, cols_of(problem), pop0=4, sigma0=0.1, seed=0, restarts=2, stall=3, tol=1e-4,
+                gens_max=8, evaluate=stand_in(sphere_evaluate(W_STAR)), deadline=0.0, on_restart=seen.append)
+    assert recs == [] and [(r["stopped"], r["generations"]) for r in seen] == [("time", 1)]
