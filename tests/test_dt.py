@@ -12,7 +12,8 @@ from envs import physics, rollout, scenario, step as st
 from experiments import config
 from neuromech import wparams
 
-GAIT = pathlib.Path(__file__).resolve().parent.parent / "results" / "paper" / "staging" / "best_w.json"
+# the coarse-plant staging gait (results/paper/staging until 2026-12-22, now a test fixture)
+GAIT = pathlib.Path(__file__).resolve().parent / "data" / "staging_coarse" / "best_w.json"
 T = 1.0  # s: three steps of running, short enough that the runs have not parted chaotically
 
 

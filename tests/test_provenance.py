@@ -71,7 +71,7 @@ def test_the_completed_configs_are_what_the_completion_script_writes():
 
 
 def test_the_staging_result_runs_on_the_one_muscle_update_it_was_found_on():
-    cfg = results.read_config(ROOT / "results" / "paper" / "staging")
+    cfg = results.read_config(ROOT / "tests" / "data" / "staging_coarse")  # results/paper/staging until 2026-12-22
     assert cfg.muscle_substeps == 1 and cfg.substeps == 1 and cfg.env_kwargs()["muscle_substeps"] == 1
     w_sweep = provenance.read(ROOT / "results" / "paper" / "w_sweep")
     assert "TF32" in w_sweep["plant"]["dot_precision"] and w_sweep["reconstructed"]
@@ -80,9 +80,9 @@ def test_the_staging_result_runs_on_the_one_muscle_update_it_was_found_on():
 # ---------------------------------------------------------------- a stored config lacking a key
 @pytest.fixture
 def lacking(tmp_path):
-    """results/paper/staging copied to tmp_path with muscle_substeps taken out of its stored config."""
+    """The coarse-plant staging result copied to tmp_path with muscle_substeps taken out of its stored config."""
     res = tmp_path / "staging"
-    shutil.copytree(ROOT / "results" / "paper" / "staging", res)
+    shutil.copytree(ROOT / "tests" / "data" / "staging_coarse", res)
     p = res / results.CONFIG_FILE
     d = json.loads(p.read_text())
     del d["muscle_substeps"]
@@ -152,9 +152,10 @@ def test_the_results_table_lists_every_committed_result(capsys):
     text = result_table.table(ROOT / "results")
     for res in committed_results():
         assert f"| {res.relative_to(ROOT / 'results')} |" in text
-    staging = next(ln for ln in text.splitlines() if ln.startswith("| paper/staging |"))
-    assert "65 / 150" in staging and "1 muscle substeps" in staging and "reconstructed" in staging
-    assert "TF32" in next(ln for ln in text.splitlines() if ln.startswith("| paper/w_sweep |"))
+    staging = next(ln for ln in text.splitlines() if ln.startswith("| paper/staging |"))  # run by `reproduce`
+    assert "60 / 60" in staging and "8 muscle substeps" in staging and "reconstructed" not in staging
+    sweep = next(ln for ln in text.splitlines() if ln.startswith("| paper/w_sweep |"))
+    assert "TF32" in sweep and "77 / 400" in sweep and "reconstructed" in sweep
 
 
 def test_plot_says_before_it_starts_what_it_will_simulate_and_roughly_how_long(tmp_path):
