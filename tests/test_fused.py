@@ -44,7 +44,8 @@ from neuromech import wparams  # noqa: E402
 RUNNER = ROOT / "results" / "paper" / "runner_3ms" / "best_w.json"
 REFERENCE = pathlib.Path(__file__).resolve().parent / "test_fused_reference.json"
 RTOL, ATOL = 1e-4, 1e-6
-RTOL_FIELD = {".phys.qvel": 1e-3}  # see the module docstring
+# see the module docstring; v_wrong is a small difference of two speeds (v_ref - v_step, cancellation)
+RTOL_FIELD = {".phys.qvel": 1e-3, ".meas.v_wrong": 1e-3}
 T_END, SETTLE, V = 10.0, 4.0, 3.0
 MEAS_TOL = {"v_avg": 0.02, "step_len_mean": 0.01, "grf_peak": 0.1}  # m/s, m, BW
 C_E_RTOL = 0.01
@@ -108,10 +109,9 @@ def _random_states(ec, n: int, seed: int = 0):
     return scen, s, jnp.asarray(w, jnp.float32), jnp.asarray(dc, jnp.float32)
 
 
-@pytest.mark.isa
-def test_one_step_from_random_states_matches_the_jax_step_in_every_field(ec):
+def _one_step_matches(ec, n: int, seed: int = 0):
     from envs import fused
-    scen, s, w, dc = _random_states(ec, N_RANDOM)
+    scen, s, w, dc = _random_states(ec, n, seed)
     jx = jax.jit(jax.vmap(lambda w, dc, sc, s: st.step(ec, w, dc, sc, s)))(w, dc, scen, s)
     fz = fused.rollout_state(ec, w[None], dc[None], scen, s, 1)
     stance = np.asarray(jx.phys.grf[..., 1]).sum(-1) > 0
@@ -131,6 +131,11 @@ def test_one_step_from_random_states_matches_the_jax_step_in_every_field(ec):
         scale = np.max(np.abs(a[fin]))
         err = np.max(np.abs(a[fin] - b[fin]))
         assert err <= RTOL_FIELD.get(name, RTOL) * scale + ATOL, f"{name}: max |fused - jax| = {err:.3g} of scale {scale:.3g}"
+
+
+@pytest.mark.isa
+def test_one_step_from_random_states_matches_the_jax_step_in_every_field(ec):
+    _one_step_matches(ec, N_RANDOM)
 
 
 def _specs():
