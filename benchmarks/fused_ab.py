@@ -50,8 +50,8 @@ def main(argv=None) -> int:
         jitted = B.make_rollout(env, a.steps, 1, False)
         box = {"s": s}
         rows = host.pack_state(s)
-        W = np.ascontiguousarray(np.asarray(w, np.float32)[:, None, :])
-        DC = np.ascontiguousarray(np.asarray(dc, np.float32))
+        W = np.array(np.asarray(w, np.float32)[:, None, :], order="C")
+        DC = np.array(dc, np.float32, order="C")
         col = np.zeros(batch, np.int64)
 
         def jx():

@@ -22,15 +22,15 @@ _CPU_LOCK = threading.Lock()
 
 
 def _columns(scen):
-    f = lambda x: np.ascontiguousarray(np.asarray(jax.device_get(x), np.float32))  # noqa: E731
+    f = lambda x: np.array(jax.device_get(x), np.float32, order="C")  # noqa: E731  (writable: one kernel type)
     return tuple(f(getattr(scen, n)) for n in ("v_tgt", "seg_start", "win_start", "win_end", "push_f",
                                                 "push_start", "push_end", "terrain"))
 
 
 def _broadcast(w, dc, scen, s0):
     """Member rows: w (P*C, n_w, 64) float32, dc (P*C, 5), the column of each row, s0 rows repeated."""
-    w = np.asarray(jax.device_get(w), np.float32)
-    dc = np.asarray(jax.device_get(dc), np.float32)
+    w = np.array(jax.device_get(w), np.float32)  # copies: writable arrays, one kernel type
+    dc = np.array(jax.device_get(dc), np.float32)
     if w.ndim == 3:
         w = w[:, :, None, :]
     P, C = w.shape[:2]

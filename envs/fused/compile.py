@@ -72,7 +72,24 @@ def cpu():
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(run_cpu.__code__, ns, "run_cpu")
     f.__qualname__, f.__module__ = run_cpu.__qualname__, run_cpu.__module__
-    return numba.njit(f, parallel=True, cache=True, error_model="numpy")
+    run = numba.njit(f, parallel=True, cache=True, error_model="numpy")
+    # compile (or load) now, under a file lock: processes starting together (pytest workers) compile once,
+    # the others wait and load the cached kernel; a call with no members has every argument's type
+    folder = pathlib.Path(numba.config.CACHE_DIR)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "compile.lock", "w") as lock:
+        try:
+            import fcntl
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        except ImportError:  # not POSIX: no lock, each process compiles
+            pass
+        f32, i32 = np.float32, np.int32
+        from envs.fused import layout as L
+        run(np.zeros(L.N_CF), np.zeros(L.N_CI, np.int64), np.zeros((0, 1, 64), f32), np.zeros((0, 5), f32),
+            np.zeros(0, np.int64), *(np.zeros((1, 1), f32) for _ in range(7)), np.zeros((1, 2), f32),
+            np.zeros((0, L.N_SF), f32), np.zeros((0, L.N_SI), i32), np.zeros((0, 1), f32), np.zeros((0, 1), f32),
+            np.zeros((0, 1), f32), np.zeros((0, 1), i32), 0)
+    return run
 
 
 def kernel_gpu(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, RE, MF, MI, n_steps):
