@@ -103,6 +103,8 @@ def search_rows(folders: list[str]) -> list[dict]:
     out = []
     for f in folders:
         d = Path(f)
+        if not (d / "history.csv").exists():
+            continue  # not a `neuromech run` folder (an IPOP folder has `restart_table`)
         cfg = json.loads((d / "config.resolved.json").read_text())
         hist = list(csv.DictReader((d / "history.csv").open()))
         prov = d / "provenance.json"
@@ -122,6 +124,19 @@ def search_table(rows: list[dict]) -> list[str]:
     for r in rows:
         out.append(f"| `{r['config']}` ({r['folder']}) | {r['start']} | {r['sigma0']:g} | {r['population']} | "
                    f"{r['generations']} | {r['evaluations']} | {r['wall_min']:.0f} | {r['machine']} | {r['best_J_own']:.3f} |")
+    return out
+
+
+def restart_table(folder: str) -> list[str]:
+    """The restarts of an `experiments.human_restarts` folder (its restarts.json), one row each."""
+    d = json.loads((Path(folder) / "restarts.json").read_text())
+    out = [f"IPOP restarts of `{d['config']}` ({folder}; stall {d['stall']} generations, tol {d['tol']}, "
+           f"at most {d['gens_max']} generations each):", "",
+           "| restart | population | seed | generations | evaluations | stopped | best J, own cost |",
+           "|---|---|---|---|---|---|---|"]
+    for r in d["restarts"]:
+        out.append(f"| {r['restart']} | {r['population']} | {r['seed']} | {r['generations']} | "
+                   f"{r['generations'] * r['population']} | {r['stopped']} | {r['best_J']:.3f} |")
     return out
 
 
@@ -145,6 +160,7 @@ def main(argv=None) -> None:
     ap.add_argument("--probe", action="store_true", help="also score one-entry moves of the first w (`PROBES`)")
     ap.add_argument("--md", type=Path, help="write the markdown table here")
     ap.add_argument("--searches", type=Path, help="also write the table of what the given result folders cost here")
+    ap.add_argument("--restarts", nargs=2, metavar=("FOLDER", "MD"), help="write FOLDER's restart table to MD")
     a = ap.parse_args(argv)
     if a.render:
         render_doc(a.render)
@@ -155,6 +171,8 @@ def main(argv=None) -> None:
         a.md.write_text("\n".join(table(rows)) + "\n")
     if a.searches:
         a.searches.write_text("\n".join(search_table(search_rows(a.w))) + "\n")
+    if a.restarts:
+        Path(a.restarts[1]).write_text("\n".join(restart_table(a.restarts[0])) + "\n")
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1) + "\n")
 
