@@ -167,7 +167,7 @@ def _bad_input(e: Exception) -> int | None:
         _err(str(e))
     elif isinstance(e, PermissionError):
         _err(f"cannot write {e.filename}: {e.strerror}")
-    elif isinstance(e, (ValueError, FileNotFoundError, NotImplementedError)) and not os.environ.get("NEUROMECH_DEBUG"):
+    elif isinstance(e, (ValueError, FileNotFoundError, NotImplementedError, ImportError)) and not os.environ.get("NEUROMECH_DEBUG"):
         _err(f"{type(e).__name__}: {e}  (NEUROMECH_DEBUG=1 shows the traceback)")
     else:
         return None

@@ -210,7 +210,7 @@ def write_c3d(path: Path, mo: Motion) -> Path:
     try:
         import ezc3d
     except ImportError:  # an environment gap: one line, not a traceback (experiments.cli)
-        raise NotImplementedError("--format c3d needs ezc3d: pip install -e '.[export]' (pinned in "
+        raise ImportError("--format c3d needs ezc3d: pip install -e '.[export]' (pinned in "
                                   "pyproject.toml)") from None
 
     n = len(mo.t)
