@@ -78,6 +78,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="skeleton dynamics backend; fused: the numba kernel of envs/fused beside the JAX planar step")
     p.add_argument("--fused-target", choices=("cpu", "gpu"), default="cpu",
                    help="with --backend fused: the numba CPU kernel or the numba-cuda GPU kernel (state kept on the GPU)")
+    p.add_argument("--fused-threads", type=int, default=64, help="threads per block of the fused GPU kernel")
     p.add_argument("--w", type=str, default=None,
                    help="a w file (wparams.save) to perturb per member instead of the default w (a gait that runs)")
     p.add_argument("--out", type=str, default=None, help="write all results as JSON here")
@@ -468,7 +469,7 @@ def bench_fused(env: Env, batch: int, args) -> dict:
         kernel[1, 1](*one, 1)
         cuda.synchronize()
         d = [cuda.to_device(a) for a in (cf, ci, W, DC, col, *cols, *rows)]
-        threads = 64
+        threads = args.fused_threads
         blocks = (batch + threads - 1) // threads
 
         def call():
@@ -491,6 +492,7 @@ def bench_fused(env: Env, batch: int, args) -> dict:
     import numba
     n = batch * args.steps
     return {"kind": "rollout", "implementation": f"fused (numba {args.fused_target.upper()})", "batch": batch, "unroll": 1,
+            "threads_per_block": args.fused_threads if args.fused_target == "gpu" else None,
             "steps": args.steps, "dt": env.dt, "lower_s": 0.0, "compile_s": compile_s, "cache_hit": None,
             "warmup_s": warm_s, "run_s": run_s, "run_s_all": times, "run_s_min": min(times),
             "us_per_batched_step": run_s / args.steps * 1e6, "us_per_env_step": run_s / n * 1e6,

@@ -155,11 +155,26 @@ def step_impl(cfg) -> str:
     return "fused" if fused else "jax"
 
 
+def fused_device_info() -> dict:
+    """The device the fused kernel runs on (`envs.fused.target`): numba compiles for the host CPU's own
+    vector ISA ("native"), or numba-cuda for the GPU it sees."""
+    from envs import fused
+    if fused.target() == "gpu":
+        from numba import cuda
+        name = cuda.get_current_device().name
+        return {"platform": "gpu", "kind": name.decode() if isinstance(name, bytes) else str(name), "isa": None,
+                "count": 1}
+    return {"platform": "cpu", "kind": cpu_model(), "isa": "native", "count": 1}
+
+
 def plant(cfg, devices: int | None = None) -> dict:
-    """The plant `cfg` runs on here and now (the `plant` part of provenance.json)."""
+    """The plant `cfg` runs on here and now (the `plant` part of provenance.json); the device is the one the
+    step runs on: JAX's, or the fused kernel's."""
     import jax
-    return {"code": code_version(), **{k: getattr(cfg, k) for k in CONFIG_PLANT_KEYS}, "step": step_impl(cfg),
-            "contact": CONTACT_MODEL, "dot_precision": DOT_PRECISION, "device": device_info(devices),
+    step = step_impl(cfg)
+    device = fused_device_info() if step == "fused" else device_info(devices)
+    return {"code": code_version(), **{k: getattr(cfg, k) for k in CONFIG_PLANT_KEYS}, "step": step,
+            "contact": CONTACT_MODEL, "dot_precision": DOT_PRECISION, "device": device,
             "jax": jax.__version__}
 
 

@@ -11,6 +11,7 @@ other constants are refused with a one-line error (`envs.fused.host.check`).
 """
 from __future__ import annotations
 
+import os
 import threading
 
 import jax
@@ -19,6 +20,24 @@ import numpy as np
 from envs.fused import host
 
 _CPU_LOCK = threading.Lock()
+
+
+def target() -> str:
+    """Where the kernel runs: "gpu" (numba-cuda) or "cpu" (numba). NEUROMECH_FUSED_TARGET=cpu|gpu decides;
+    unset, the kernel follows JAX's own choice of platform: the GPU when JAX's default backend is one and
+    numba sees a CUDA device, else the CPU. Only the rounding differs between the two (docs/model.md)."""
+    want = os.environ.get("NEUROMECH_FUSED_TARGET", "").strip().lower()
+    if want in ("cpu", "gpu"):
+        return want
+    if want:
+        raise ValueError(f"NEUROMECH_FUSED_TARGET={want!r}: allowed cpu or gpu (or unset)")
+    if jax.default_backend() != "gpu":
+        return "cpu"
+    try:
+        from numba import cuda
+        return "gpu" if cuda.is_available() else "cpu"
+    except ImportError:
+        return "cpu"
 
 
 def _columns(scen):
@@ -67,10 +86,10 @@ def run_gpu(cf, ci, W, DC, col, cols, rows, n_steps: int, threads: int = 64, chu
         da.copy_to_host(a)
 
 
-def _run(ec, w, dc, scen, s0, n_steps, target: str = "cpu"):
+def _run(ec, w, dc, scen, s0, n_steps, where: str = "cpu"):
     cf, ci = host.consts(ec)
     W, DC, col, rows, lead = _broadcast(w, dc, scen, s0)
-    if target == "gpu":
+    if where == "gpu":
         run_gpu(cf, ci, W, DC, col, _columns(scen), rows, n_steps)
     else:
         from envs.fused import compile as fc
@@ -81,11 +100,12 @@ def _run(ec, w, dc, scen, s0, n_steps, target: str = "cpu"):
 
 
 def evaluate(ec, w, dc, scen, s0, n_steps: int):
-    """Measures (pop, n_sc) of every member on every column, as `envs.rollout.evaluate` (CPU kernel).
+    """Measures (pop, n_sc) of every member on every column, as `envs.rollout.evaluate`.
 
     w (pop, n_sc, 64) or (pop, n_sc, n_seg, 64); dc (pop, n_sc, 5); scen a Scenario batch (n_sc,);
-    s0 its start states (`envs.rollout.reset`); n_steps steps of ec.dt."""
-    rows, lead = _run(ec, w, dc, scen, s0, n_steps)
+    s0 its start states (`envs.rollout.reset`); n_steps steps of ec.dt. The kernel runs where `target()`
+    says."""
+    rows, lead = _run(ec, w, dc, scen, s0, n_steps, target())
     like = jax.tree_util.tree_map(lambda x: x[0], s0.meas)
     return host.unpack_measures(rows[4], rows[5], like, lead)
 
