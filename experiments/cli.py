@@ -3,7 +3,8 @@
     neuromech run CONFIG [--resume | --overwrite] [--out DIR] [--generations N] [--population N] [--devices N]
                          [--max-minutes M]
     neuromech replay RESULT [--video PATH]
-    neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N]
+    neuromech plot RESULT [--figs 3,4,5,6] [--record | --no-record] [--t-sim S] [--stride N] [--out DIR]
+                          [--speedmap FILE]
     neuromech export RESULT --format c3d|opensim [--speed V] [--t-sim S] [--out DIR] [--overwrite]
     neuromech list
     neuromech results [ROOT] [--json]
@@ -40,7 +41,7 @@ def cmd_run(args) -> int:
     from experiments import run, summary
     status = run.run(run.RunArgs(config=args.config, out=args.out, resume=args.resume, overwrite=args.overwrite,
                                  generations=args.generations, population=args.population, devices=args.devices,
-                                 max_minutes=args.max_minutes))
+                                 max_minutes=args.max_minutes, backend=args.backend))
     if status == 0:  # what it found, in words, and the commands that look at it
         print("\n".join(summary.lines(summary.run_folder(args.config, args.out))), flush=True)
     return status
@@ -100,6 +101,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default results/<name>)")
     r.add_argument("--generations", type=int, help="override the config's generations")
     r.add_argument("--population", type=int, help="override the config's population")
+    r.add_argument("--backend", choices=("mjx", "planar", "fused"), help="override the config's backend (the "
+                   "skeleton, or the fused kernel of the planar one; the result records it)")
     r.add_argument("--max-minutes", type=float, help="stop (checkpointed, resumable; exit status 3) before this "
                    "many minutes of wall time have passed")
     r.add_argument("--devices", type=int, help="score the population on the first N devices (default: all "
@@ -120,6 +123,8 @@ def parser() -> argparse.ArgumentParser:
     pl.add_argument("--t-sim", type=float, help="record this long (s) instead of the config's t_sim")
     pl.add_argument("--stride", type=int, default=10, help="keep every N-th step when recording (default 10)")
     pl.add_argument("--out", help="write the figures (and a new recording) to this folder instead of the result folder")
+    pl.add_argument("--speedmap", metavar="FILE", help="Fig. 4 of a K result: draw K with this speed map "
+                    "(a speedmap.json, e.g. results/paper/speedmap/speedmap.json; default RESULT/speedmap.json)")
     pl.set_defaults(func=cmd_plot)
     ex = sub.add_parser("export", help="the recorded motion, ground forces and muscle activations as C3D or OpenSim "
                         "files (docs/export.md)")

@@ -40,6 +40,7 @@ class RunArgs:
     overwrite: bool = False
     generations: int | None = None
     population: int | None = None
+    backend: str | None = None  # override: "mjx", "planar" or "fused"
     devices: int | None = None
     max_minutes: float | None = None
 
@@ -239,7 +240,8 @@ def run(args: RunArgs) -> int:
     if args.resume and args.overwrite:
         raise UsageError("--resume continues a run and --overwrite replaces it; give one of them")
     cfg = config_mod.load(args.config)
-    cfg = config_mod.override(cfg, generations=args.generations, population=args.population)
+    cfg = config_mod.override(cfg, generations=args.generations, population=args.population,
+                              backend=args.backend)
     cfg = cfg.resolved(Path.cwd())
     out = (Path(args.out) if args.out else Path("results") / cfg.name).resolve()
     ck = out / results.CHECKPOINTS
