@@ -1,7 +1,7 @@
 """The search's own batched rollout against the bare step benchmark, at the same batch.
 
 `bench_step.py` times `envs.rollout.rollout` vmapped over members with ONE scenario closed over (flat,
-one segment). A search evaluates `experiments.runner.build_columns(cfg).evaluate`: every column has its own
+one segment). A search evaluates `experiments.runs.runner.build_columns(cfg).evaluate`: every column has its own
 scenario (terrain, schedule, windows: batched inputs to the step), and K / dc searches carry w per
 segment. This script times both at the same batch and number of steps, in one process, so the gap
 between them (RESULTS.md: ~5 us per env-step in the bench, 12-15 us in the searches' wall times) is
@@ -52,7 +52,8 @@ def bench_config(name: str, population: int, steps: int, repeats: int, flat: boo
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from experiments import config as config_mod, runner
+    from experiments.configs import config as config_mod
+    from experiments.runs import runner
 
     cfg = config_mod.load(name)
     over = {"t_sim": steps * cfg.dt, "settle": 0.0}

@@ -30,7 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from envs import rollout, scenario, step as st  # noqa: E402
-from experiments.human import MIN_STANCE  # noqa: E402  (a graze is not a stance, as Fig. 3's table)
+from experiments.figures.human import MIN_STANCE  # noqa: E402  (a graze is not a stance, as Fig. 3's table)
 from neuromech import wparams  # noqa: E402
 from optim import costs  # noqa: E402
 

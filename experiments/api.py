@@ -24,8 +24,9 @@ import numpy as np
 
 from envs import rollout, step
 from envs.scenario import ScenarioSpec, stack
-from experiments import provenance, results, runner
-from experiments.config import Config
+from experiments.runs import runner
+from experiments.store import provenance, results
+from experiments.configs.config import Config
 from optim import maps
 
 
@@ -87,7 +88,7 @@ class Result:
 def load_result(folder: str | Path) -> Result:
     """The result in `folder` (a result folder of `neuromech run`, or a file in it); ValueError naming
     the folder or file when it is not one, and naming the file and the key when its stored config lacks a
-    key of today's config (never filled with today's default: `experiments.provenance`)."""
+    key of today's config (never filled with today's default: `experiments.store.provenance`)."""
     res = results.result_dir(folder)
     cfg = results.read_config(res)
     return Result(folder=res, cfg=cfg, pmap=runner.result_maps(cfg, res))

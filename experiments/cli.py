@@ -12,8 +12,8 @@
     neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--out DIR] [--report]
 
 CONFIG is a name (`smoke`) or a TOML path. Outputs go to results/<name>/ (or --out): the files of
-`experiments.results`. A folder that holds a result is refused without --resume or --overwrite. This
-module only parses: the commands are `experiments.run`, `experiments.replay`, `experiments.plots`.
+`experiments.store.results`. A folder that holds a result is refused without --resume or --overwrite. This
+module only parses: the commands are `experiments.runs.run`, `experiments.runs.replay`, `experiments.figures.plots`.
 """
 from __future__ import annotations
 
@@ -21,14 +21,14 @@ import argparse
 import os
 import sys
 
-from experiments import robustness_cli
+from experiments.robustness import cli as robustness_cli
 from experiments.paper import cli as paper_cli
 
 # jax, mujoco and the runs are imported inside the commands that need them: `--help` and a usage error
 # answer in a fraction of a second instead of after seconds of imports (tests/test_readme.py holds it)
 EXIT_INTERRUPTED = 130  # the shell's status for a stop by SIGINT
 # (module, class) of the errors that mean bad input: the message alone, exit status 2
-USAGE_ERRORS = (("experiments.run", "UsageError"), ("experiments.config", "ConfigError"),
+USAGE_ERRORS = (("experiments.runs.run", "UsageError"), ("experiments.configs.config", "ConfigError"),
                 ("experiments.paper.spec", "PipelineError"))
 
 
@@ -38,7 +38,8 @@ def _err(msg: str) -> None:
 
 # ---------------------------------------------------------------- run
 def cmd_run(args) -> int:
-    from experiments import run, summary
+    from experiments.runs import run
+    from experiments.store import summary
     status = run.run(run.RunArgs(config=args.config, out=args.out, resume=args.resume, overwrite=args.overwrite,
                                  generations=args.generations, population=args.population, devices=args.devices,
                                  max_minutes=args.max_minutes, backend=args.backend))
@@ -49,7 +50,9 @@ def cmd_run(args) -> int:
 
 # ---------------------------------------------------------------- replay
 def cmd_replay(args) -> int:
-    from experiments import replay, results, video
+    from experiments.figures import video
+    from experiments.runs import replay
+    from experiments.store import results
     if args.video:  # the headless OpenGL backend, before the replay builds anything
         video.setup_gl()
     for line in replay.replay(args.result, args.member):
@@ -61,13 +64,13 @@ def cmd_replay(args) -> int:
 
 # ---------------------------------------------------------------- plot
 def cmd_plot(args) -> int:
-    from experiments import plots
+    from experiments.figures import plots
     return plots.cli_plot(args)
 
 
 # ---------------------------------------------------------------- export
 def cmd_export(args) -> int:
-    from experiments import export
+    from experiments.beyond import export
     export.export(args.result, args.format, out=args.out, speed=args.speed, t_sim=args.t_sim,
                   overwrite=args.overwrite, log=lambda m: print(m, file=sys.stderr, flush=True))
     return 0
@@ -75,7 +78,7 @@ def cmd_export(args) -> int:
 
 # ---------------------------------------------------------------- list
 def cmd_list(args) -> int:
-    from experiments import config as config_mod
+    from experiments.configs import config as config_mod
     rows = config_mod.describe()
     width = max((len(n) for n, _ in rows), default=0)
     for n, d in rows:
@@ -85,8 +88,8 @@ def cmd_list(args) -> int:
 
 # ---------------------------------------------------------------- results
 def cmd_results(args) -> int:
-    from experiments import result_table
-    print(result_table.as_json(args.root) if args.json else result_table.table(args.root))
+    from experiments.store import table
+    print(table.as_json(args.root) if args.json else table.table(args.root))
     return 0
 
 

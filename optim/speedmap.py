@@ -26,10 +26,10 @@ stop when every |a_j - v_j| <= tol (0.05 m/s, the Eq. (3a) threshold); otherwise
 (f_i(v_j), a_j) to all pairs measured so far, refit g, invert, repeat until the budget of
 evaluations is spent. The returned map is the best one *measured* (smallest max error), never an
 unevaluated one. `evaluate_speeds(v_cmd (n,)) -> v_actual (n,)` is injected: a stand-in S-curve in
-the tests, `experiments.policies.env_speed_evaluator` (a stored K result in the real environment)
+the tests, `experiments.runs.policies.env_speed_evaluator` (a stored K result in the real environment)
 for real runs.
 
-The CMA-ES refinement of K and f together (`KFMap`, `refine_problem`; `experiments.policies.refine`) runs through
+The CMA-ES refinement of K and f together (`KFMap`, `refine_problem`; `experiments.runs.policies.refine`) runs through
 `optim.search.Search` like the K search: z = [offset of K (2n), offset of f's (y0, theta)],
 scored by Eq. (3) on the K search's acc/dec schedules plus constant-speed "hold" schedules at a few
 speeds (where f matters most). JSON form: `to_dict` / `save` / `load` (named: kind, form, knots,

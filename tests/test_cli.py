@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import results
+from experiments.store import results
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -96,7 +96,7 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path, capsys):
     assert cli.main(["run", "smoke", "--out", str(out)]) == 2 and "--resume" in capsys.readouterr().err
 
     # a stored config that lacks a key (here start_speed) is refused, naming the file and the key: the
-    # value it ran with is not taken from today's default (experiments.provenance)
+    # value it ran with is not taken from today's default (experiments.store.provenance)
     full = (out / "config.resolved.json").read_text()
     resolved = json.loads(full)
     del resolved["start_speed"]
@@ -131,7 +131,7 @@ def test_smoke_run_writes_results_resumes_and_replays(tmp_path, capsys):
 
 # ---------------------------------------------------------------- the runner's result files (no env needed)
 def _k_config(tmp_path, init: str, search: str = "K"):
-    from experiments import config
+    from experiments.configs import config
     dc = '[dc]\nsearch = ["C5"]\ninit = [0, 0, 0, 0, 20]\n' if search == "dc" else ""
     p = tmp_path / f"{search}.toml"
     p.write_text(f'name = "t{search}"\nsearch = "{search}"\nt_sim = 20.0\nv_ref = 3.0\n'
@@ -144,7 +144,7 @@ def _fake_sweep(folder: Path, speeds, branches):
     """A w-sweep result folder whose steady w follow a linear trend in the unit coordinates."""
     import jax.numpy as jnp
 
-    from experiments import runner
+    from experiments.runs import runner
     from neuromech import wparams
     space, _ = runner.w_table()
     u = lambda v: np.clip(0.5 + 0.2 * (v - 3.0), 0.0, 1.0) * np.ones(64)
@@ -159,7 +159,7 @@ def _fake_sweep(folder: Path, speeds, branches):
 
 
 def test_k_warm_start_fits_the_steady_speeds_of_a_sweep(tmp_path):
-    from experiments import runner
+    from experiments.runs import runner
     from optim import maps
     _fake_sweep(tmp_path, [2.4, 3.0, 3.6, 4.2], ["steady", "steady", "steady", "fall"])  # 4.2 (off-trend) is not fitted
     pm = runner.build_maps(_k_config(tmp_path, f'w_sweep = "{tmp_path}"'))
@@ -168,7 +168,7 @@ def test_k_warm_start_fits_the_steady_speeds_of_a_sweep(tmp_path):
 
 
 def test_k_warm_start_pools_the_speeds_of_several_sweep_folders(tmp_path):
-    from experiments import runner
+    from experiments.runs import runner
     from optim import maps
     (tmp_path / "lo").mkdir()
     (tmp_path / "hi").mkdir()
@@ -185,7 +185,7 @@ def test_best_k_and_dc_files_give_back_the_same_parameters_on_replay(tmp_path):
     import jax
     import jax.numpy as jnp
 
-    from experiments import runner
+    from experiments.runs import runner
     from optim import maps
     _fake_sweep(tmp_path, [2.4, 3.6], ["steady", "steady"])
     cfg = _k_config(tmp_path, f'w_sweep = "{tmp_path}"')
@@ -224,7 +224,8 @@ def test_dc_table_is_one_search_per_strategy_and_schedule_and_each_replays_its_o
     import jax.numpy as jnp
     from types import SimpleNamespace
 
-    from experiments import config, runner
+    from experiments.configs import config
+    from experiments.runs import runner
     from optim import maps
     _fake_sweep(tmp_path, [2.4, 3.6], ["steady", "steady"])
     cfg_k = _k_config(tmp_path, f'w_sweep = "{tmp_path}"')

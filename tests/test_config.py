@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments import config
-from experiments.config import Config, ConfigError
+from experiments.configs import config
+from experiments.configs.config import Config, ConfigError
 
 PAPER_CONFIGS = {"w_3ms_rough", "w_sweep", "K_search", "fig6_tracking", "smoke",
                  *(f"dc_C{i}_{d}" for i in range(1, 6) for d in ("acc", "dec"))}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from envs import physics, rollout, scenario, step as st
-from experiments import config
+from experiments.configs import config
 from neuromech import wparams
 
 # the coarse-plant staging gait (results/paper/staging until 2026-12-22, now a test fixture)

@@ -1,4 +1,4 @@
-"""The ensemble of perturbed courses (`[robust]`, experiments.ensemble) and its aggregation in the cost."""
+"""The ensemble of perturbed courses (`[robust]`, experiments.configs.ensemble) and its aggregation in the cost."""
 from __future__ import annotations
 
 import sys
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import config
+from experiments.configs import config
 from optim import costs
 from optim.search import aggregate_members
 
@@ -118,7 +118,7 @@ def test_a_pose_jitter_of_the_wrong_length_is_named():
 
 
 def test_switch_jitter_moves_each_members_target_switches_and_push_together_and_nothing_else(tmp_path):
-    from experiments import ensemble
+    from experiments.configs import ensemble
     base = config.load("push_acc").scenario_specs()[0][0]
     plain = ensemble.Robust(members=4, start_speed_jitter_pct=5.0, seed=3)
     moved = plain.model_copy(update={"switch_jitter_s": 0.3})

@@ -20,7 +20,7 @@ MM = 1e3
 
 def make_result(tmp: Path) -> Path:
     """A result folder of the smoke config whose best is the committed 3 m/s running gait."""
-    from experiments import config
+    from experiments.configs import config
     from neuromech import wparams
 
     res = tmp / "res"
@@ -35,7 +35,7 @@ def make_result(tmp: Path) -> Path:
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """(trajectory, motion, folder with both formats written from it)."""
-    from experiments import export
+    from experiments.beyond import export
     from neuromech.body import DEFAULT
 
     res = make_result(tmp_path_factory.mktemp("export"))
@@ -68,7 +68,7 @@ def test_the_recording_touches_down_with_both_feet(recorded):
 
 
 def test_centre_of_pressure_leaves_no_moment_of_the_heel_and_ball_forces():
-    from experiments.export import centre_of_pressure
+    from experiments.beyond.export import centre_of_pressure
     p = np.array([[[0.0, 0.01], [0.2, -0.01]], [[1.0, 0.3], [1.2, 0.3]]])  # (leg, [heel, ball], [x, z]) m
     f = np.array([[[30.0, 300.0], [-10.0, 100.0]], [[0.0, 0.0], [0.0, 0.5]]])  # [F_t, F_n] N; left unloaded
     cop, force = centre_of_pressure(p, f)
@@ -85,7 +85,7 @@ def test_c3d_reads_back_with_markers_angles_forces_cop_and_activations(recorded)
     import ezc3d
 
     traj, mo, out = recorded
-    from experiments.export import ANGLE_LABELS, MARKERS
+    from experiments.beyond.export import ANGLE_LABELS, MARKERS
 
     c = ezc3d.c3d(str(out / "run.c3d"), extract_forceplat_data=True)
     par = c["parameters"]
@@ -188,7 +188,7 @@ def test_opensim_files_read_back_in_degrees_with_the_force_and_cop_per_foot(reco
 
 def test_the_external_loads_xml_in_the_docs_is_the_one_written():
     import re
-    from experiments.export import external_loads_xml
+    from experiments.beyond.export import external_loads_xml
     text = (ROOT / "docs" / "export.md").read_text()
     block = re.search(r"<!-- external-loads.*?-->\s*```xml\n(.*?)```", text, re.S).group(1)
     assert block == external_loads_xml("smoke_v3.00_grf.mot")

@@ -1,6 +1,6 @@
 """Faults that must lose nothing: a damaged newest checkpoint, a Ctrl-C, a refused run, a foreign folder.
 
-`neuromech run` end to end through `experiments.run.run` with the real config, maps, costs, checkpoints
+`neuromech run` end to end through `experiments.runs.run.run` with the real config, maps, costs, checkpoints
 and result files, scored by a stand-in rollout (a sphere in w's unit coordinates: no environment is
 built), so each run takes seconds.
 """
@@ -16,7 +16,9 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from experiments import cli, results, run as run_mod, runner
+from experiments import cli
+from experiments.runs import run as run_mod, runner
+from experiments.store import results
 from optim import checkpoint
 from optim.search import Search
 

@@ -176,7 +176,7 @@ def test_committed_runner_keeps_its_branch_and_measures_on_flat_and_rough_ground
 
 def test_fused_evaluate_inside_jit_equals_the_direct_call_and_the_config_key_selects_it(tmp_path):
     from envs import fused
-    from experiments import config as cfg_mod
+    from experiments.configs import config as cfg_mod
     ec = st.EnvConsts.build(backend="planar", kernel="fused")
     specs = _specs()
     cols = rollout.Columns.build(ec, specs, 300)

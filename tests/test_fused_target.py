@@ -3,7 +3,7 @@ records the device its step ran on."""
 import pytest
 
 from envs import fused
-from experiments import provenance
+from experiments.store import provenance
 
 
 def test_the_kernel_follows_jax_to_the_cpu(monkeypatch):

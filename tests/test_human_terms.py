@@ -101,7 +101,7 @@ def test_the_terms_do_not_reorder_the_branches():
 
 
 def test_config_keys_reach_the_thresholds_in_si_units(tmp_path):
-    from experiments.config import load
+    from experiments.configs.config import load
     p = tmp_path / "h.toml"
     p.write_text('name = "h"\ndescription = "x"\nsearch = "w"\nv_tgt = [3.0]\ncadence_weight = 10.0\ncadence_target = 2.8\n'
                  'lean_weight = 0.5\nlean_target_deg = 8.0\nlean_sd_weight = 1.0\n')
@@ -115,9 +115,9 @@ def test_config_keys_reach_the_thresholds_in_si_units(tmp_path):
         load(p)
 
 
-# ---- the model side (experiments/human_audit.py): no rollout, the plant's numbers on a human cycle
+# ---- the model side (experiments/beyond/human_audit.py): no rollout, the plant's numbers on a human cycle
 def test_every_tabulated_plant_number_equals_the_facts_sheet():
-    from experiments import human_audit
+    from experiments.beyond import human_audit
     rows = human_audit.facts_identity()
     assert len(rows) >= 90
     assert [r["name"] for r in rows if not r["same"]] == []
@@ -130,7 +130,7 @@ def test_every_tabulated_plant_number_equals_the_facts_sheet():
 
 def test_a_human_3_mps_ankle_passes_the_models_dorsiflexion_stop():
     # the paper's stop (phi_a < 70 deg, 20 deg dorsiflexion, facts §1.3) against Hamner & Delp's mean ankle
-    from experiments import human_audit
+    from experiments.beyond import human_audit
     st = human_audit.stop_contact()
     dorsi = next(v for k, v in st.items() if k.startswith("ankle dorsiflexion"))
     assert dorsi["share"] > 0.05 and 2.0 < dorsi["depth_deg"] < 8.0
@@ -138,7 +138,7 @@ def test_a_human_3_mps_ankle_passes_the_models_dorsiflexion_stop():
 
 
 def test_the_rf_leg_angle_map_reads_the_knee_while_the_hip_maps_read_the_hip():
-    from experiments import human_audit
+    from experiments.beyond import human_audit
     sm = human_audit.sensor_maps()
     rf = sm["alpha from l_RF (M6 HFL, Sw2 end)"]
     assert rf["slope"] > 1.5 and rf["bias_max_deg"] - rf["bias_min_deg"] > 40.0
@@ -146,16 +146,16 @@ def test_the_rf_leg_angle_map_reads_the_knee_while_the_hip_maps_read_the_hip():
         assert abs(sm[k]["slope"] - 1.0) < 0.02 and abs(sm[k]["bias_mean_deg"]) < 3.0
 
 
-# ---- IPOP restarts (experiments/human_restarts.py) on the stand-in sphere of tests/test_search.py
+# ---- IPOP restarts (experiments/beyond/human_restarts.py) on the stand-in sphere of tests/test_search.py
 def test_stagnation_needs_a_whole_window_without_gain():
-    from experiments.human_restarts import stagnated
+    from experiments.beyond.human_restarts import stagnated
     assert not stagnated([5.0, 4.0, 3.0], stall=2, tol=0.1)
     assert stagnated([5.0, 3.0, 3.0, 2.95], stall=2, tol=0.1)
     assert not stagnated([5.0, 3.0, 3.0, 2.8], stall=2, tol=0.1)
 
 
 def test_ipop_doubles_the_population_each_restart_and_keeps_records():
-    from experiments.human_restarts import ipop
+    from experiments.beyond.human_restarts import ipop
     from fakes import stand_in
     from test_search import W_STAR, cols_of, sphere_evaluate, w_problem
     problem, ev = w_problem(), stand_in(sphere_evaluate(W_STAR))
@@ -172,7 +172,7 @@ def test_ipop_doubles_the_population_each_restart_and_keeps_records():
 
 
 def test_a_restart_cut_by_the_deadline_is_reported_but_not_counted_done():
-    from experiments.human_restarts import ipop
+    from experiments.beyond.human_restarts import ipop
     from fakes import stand_in
     from test_search import W_STAR, cols_of, sphere_evaluate, w_problem
     problem, seen = w_problem(), []

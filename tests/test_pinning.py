@@ -1,4 +1,4 @@
-"""A result keeps its own copy of the [init] files it started from (experiments.pinning), so an upstream
+"""A result keeps its own copy of the [init] files it started from (experiments.store.pinning), so an upstream
 result rewritten by its own later checkpoints cannot change what a resumed search, a replay or a
 reader of the result sees. In process, stand-in result files, no environment."""
 from __future__ import annotations
@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import pinning, recording, results, runner
+from experiments.runs import recording, runner
+from experiments.store import pinning, results
 from optim import maps
 from test_cli import _fake_best_measures, _fake_sweep, _k_config
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import config
+from experiments.configs import config
 from experiments.paper import budget, report, reproduce, spec, stages
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -130,7 +130,7 @@ def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_p
 
 
 def test_a_speed_counts_only_where_it_holds_on_the_unseen_courses_and_under_every_isa(tmp_path):
-    from experiments import isa
+    from experiments.robustness import isa
     from experiments.paper import rows
     per = lambda ons: [{"v_tgt": v, "n_runs": 10, "n_on_speed": n} for v, n in zip((2.4, 3.0, 3.6), ons)]
     cond = lambda ons: {"name": "unseen_rough", "label": "u", "n_runs": 10, "frac_running": 1.0,

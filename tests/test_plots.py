@@ -1,4 +1,4 @@
-"""Figures (experiments/plots.py) from small stored results built here: a synthetic, exactly periodic
+"""Figures (experiments/figures/plots.py) from small stored results built here: a synthetic, exactly periodic
 trajectory.npz (no simulation), a synthetic w sweep; and one short real recording (slow: it compiles
 the recording rollout once)."""
 from __future__ import annotations
@@ -9,7 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli, plots, recording, results
+from experiments import cli
+from experiments.figures import plots
+from experiments.runs import recording
+from experiments.store import results
 
 PERIOD = 0.7  # s, synthetic gait cycle
 DT_S = 0.005  # s between samples (stride 10 at dt 0.5 ms)
@@ -77,7 +80,7 @@ def synthetic_trajectory(v_seg=(3.0,), seg_start=(0.0,), t_end=4.2, labels=("v3.
 
 def make_result(tmp: Path, traj: dict | None = None, config: str = "smoke") -> Path:
     """A result folder: config.resolved.json, best_w.json (the defaults) and, if given, trajectory.npz."""
-    from experiments import config as config_mod
+    from experiments.configs import config as config_mod
     from neuromech import wparams
 
     res = tmp / "res"
@@ -150,7 +153,7 @@ def test_fig3_draws_each_human_curve_once_per_panel_also_where_it_has_fewer_spee
 
 
 def test_gait_measures_count_stances_of_both_legs_and_not_a_swing_foot_grazing_the_ground():
-    from experiments import human
+    from experiments.figures import human
     dt, T, W = 5e-4, 0.7, MASS * 9.81  # 0.5 ms samples; cycle T, the left leg half a cycle behind
     t = np.arange(0.0, 4.2, dt)
     fz = np.stack([_fn(((t - TD0) / T) % 1.0), _fn(((t - TD0) / T + 0.5) % 1.0)], -1)
@@ -297,7 +300,8 @@ def test_record_result_stores_trajectory_of_replayed_best(tmp_path):
 
 def _k_result(tmp_path: Path) -> Path:
     """A K result folder (config.resolved.json, best_K.json) whose init.w_sweep is a synthetic sweep."""
-    from experiments import config, runner
+    from experiments.configs import config
+    from experiments.runs import runner
     from optim import maps
     sweep = tmp_path / "sweep"
     sweep.mkdir()
@@ -367,7 +371,8 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
 
 
 def test_a_dc_table_records_its_last_strategy_and_names_its_files_when_asked_for_one_policy(tmp_path):
-    from experiments import config, policies
+    from experiments.configs import config
+    from experiments.runs import policies
     cfg = config.load("dc_table")
     assert [cfg.search_label(i) for i, _ in recording._pick(cfg, None, None)] == ["C5_acc", "C5_dec"]
     k = _k_result(tmp_path)
@@ -382,7 +387,7 @@ def test_a_dc_table_records_its_last_strategy_and_names_its_files_when_asked_for
 
 
 def test_speedmap_calibrates_on_the_results_own_course_when_asked(tmp_path, monkeypatch):
-    from experiments import policies
+    from experiments.runs import policies
     res = _k_result(tmp_path)
     seen = []
 

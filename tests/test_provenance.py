@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import api, cli, complete_results, provenance, result_table, results
+from experiments import api, cli
+from experiments.store import complete_results, provenance, results, table
 
 from test_faults import config, fake_env, go  # noqa: F401  (fake_env: a pytest fixture)
 
@@ -149,7 +150,7 @@ def test_the_statement_says_when_a_command_runs_on_another_plant(tmp_path):
 
 
 def test_the_results_table_lists_every_committed_result(capsys):
-    text = result_table.table(ROOT / "results")
+    text = table.table(ROOT / "results")
     for res in committed_results():
         assert f"| {res.relative_to(ROOT / 'results')} |" in text
     staging = next(ln for ln in text.splitlines() if ln.startswith("| paper/staging |"))  # run by `reproduce`
@@ -159,14 +160,14 @@ def test_the_results_table_lists_every_committed_result(capsys):
 
 
 def test_plot_says_before_it_starts_what_it_will_simulate_and_roughly_how_long(tmp_path):
-    from experiments import replay
+    from experiments.runs import replay
     res = tmp_path / "runner_3ms"
     shutil.copytree(ROOT / "results" / "paper" / "runner_3ms", res)
     plan = replay.plot_plan(res, [3], None)  # no trajectory.npz: it will record one
     assert len(plan) == 2 and plan[0].startswith("plot simulates on: ") and "the result's own plant" in plan[0]
     m = re.search(r"will record 1 rollout\(s\) of 10 s \(20000 steps\), roughly (\d+) s", plan[1])
     assert m and 30 < int(m.group(1)) < 600, plan
-    from experiments import recording
+    from experiments.runs import recording
     d = results.load_trajectory(ROOT / "results" / "paper" / "figures" / "runner_3ms" / results.TRAJ_FILE)
     d["meta"] = {**d["meta"], "source_hash": recording.source_hash(res), "plant": provenance.plant(results.read_config(res))}
     results.save_trajectory(res / results.TRAJ_FILE, d)

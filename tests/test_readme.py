@@ -71,7 +71,8 @@ def _env() -> dict:
 
 def _check_make_run(cmd: str) -> None:
     """`make run ...` expands to one `neuromech run` line whose flags parse and whose config loads."""
-    from experiments import cli, config
+    from experiments import cli
+    from experiments.configs import config
     r = subprocess.run(["make", "-n", *shlex.split(cmd)[1:]], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, f"{cmd}: {r.stderr}"
     lines = [ln for ln in r.stdout.splitlines() if "neuromech run" in ln]
@@ -109,7 +110,7 @@ def test_help_answers_without_importing_jax():
     """`neuromech --help` and every subcommand's --help: the parser alone, no JAX, MuJoCo or runs."""
     code = ("import sys; from experiments import cli; p = cli.parser(); "
             "names = list(p._subparsers._group_actions[0].choices); "
-            "heavy = [m for m in ('jax', 'mujoco', 'experiments.run', 'experiments.config') if m in sys.modules]; "
+            "heavy = [m for m in ('jax', 'mujoco', 'experiments.runs.run', 'experiments.configs.config') if m in sys.modules]; "
             "print(','.join(names)); sys.exit(1 if heavy else 0)")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, f"heavy modules imported by building the parser: {r.stdout} {r.stderr}"
@@ -119,13 +120,14 @@ def test_help_answers_without_importing_jax():
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 0 and "usage: neuromech" in r.stdout, r.stderr[-2000:]
         imported = {ln.split("|")[-1].strip() for ln in r.stderr.splitlines() if ln.startswith("import time:")}
-        assert not imported & {"jax", "mujoco", "experiments.run", "experiments.config"}, args
+        assert not imported & {"jax", "mujoco", "experiments.runs.run", "experiments.configs.config"}, args
 
 
 # ---------------------------------------------------------------- what a finished run prints
 def _result(tmp_path: Path, fallen: bool) -> Path:
     """A result folder of the smoke config with a stored best's measures (no simulation)."""
-    from experiments import config, results
+    from experiments.configs import config
+    from experiments.store import results
     cfg = config.load("smoke").resolved(ROOT)
     out = tmp_path / "res"
     out.mkdir(parents=True)
@@ -139,7 +141,7 @@ def _result(tmp_path: Path, fallen: bool) -> Path:
 
 
 def test_summary_says_speed_steps_fall_and_what_j_is(tmp_path):
-    from experiments import summary
+    from experiments.store import summary
     text = "\n".join(summary.lines(_result(tmp_path, fallen=False)))
     assert "J = 5.88, branch 'steady': a steady run" in text
     assert "ran 2.99 m/s over 1-3 s (target 3.00 m/s), 13 steps of 0.84 m, did not fall (8.8 m run)" in text
@@ -154,14 +156,15 @@ def test_summary_says_speed_steps_fall_and_what_j_is(tmp_path):
 
 
 def test_summary_of_a_folder_without_a_result_names_the_file(tmp_path):
-    from experiments import summary
+    from experiments.store import summary
     with pytest.raises(ValueError, match=str(tmp_path)):
         summary.lines(tmp_path)
 
 
 def test_a_finished_run_prints_its_summary_and_a_stopped_one_does_not(tmp_path, monkeypatch, capsys):
     """`neuromech run` ends with the summary of the folder it wrote (here the run itself is a stand-in)."""
-    from experiments import cli, run
+    from experiments import cli
+    from experiments.runs import run
     res = _result(tmp_path, fallen=False)
     status = []
     monkeypatch.setattr(run, "run", lambda args: status[0] if status else 0)

@@ -1,5 +1,5 @@
 """Robustness, the push configs of Table I's "ext push" column and the acceleration read-out
-(experiments/robustness.py, the [push] config section). Stand-in rollouts, plus one tiny real-env run."""
+(experiments/robustness/trials.py, the [push] config section). Stand-in rollouts, plus one tiny real-env run."""
 from __future__ import annotations
 
 import json
@@ -10,8 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import config, robustness, runner
-from experiments.config import ConfigError
+from experiments.configs import config
+from experiments.robustness import trials
+from experiments.runs import runner
+from experiments.configs.config import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 from optim import costs
@@ -69,22 +71,22 @@ def test_push_list_is_per_segment_and_a_config_without_push_dumps_none():
 
 # ---------------------------------------------------------------- conditions and summaries
 def test_halving_dt_doubles_n_steps():
-    flat, = robustness.default_conditions(dt=5e-4, t_sim=10.0, names=["flat"])
+    flat, = trials.default_conditions(dt=5e-4, t_sim=10.0, names=["flat"])
     half = flat.halved()
     assert (flat.n_steps, half.n_steps, half.dt) == (20000, 40000, 2.5e-4)
-    un, un3, fl, hd, hdr, nz = robustness.default_conditions()
+    un, un3, fl, hd, hdr, nz = trials.default_conditions()
     assert (un.terrain, un.seeds, un.n_runs, un.rough_amp) == ("rough", tuple(range(1000, 1010)), 10, 0.02)
     assert (un3.seeds, un3.rough_amp) == (un.seeds, 0.03)  # the same courses, 1.5 x higher
     assert (hd.name, hd.terrain, hd.n_steps) == ("half_dt", "flat", 2 * fl.n_steps)
     assert (hdr.terrain, hdr.seeds, hdr.n_steps) == ("rough", un.seeds, 2 * un.n_steps)
-    assert (nz.seeds, nz.dt, nz.sensor_noise, un.sensor_noise) == (un.seeds, un.dt, robustness.NOISE, 0.0)
+    assert (nz.seeds, nz.dt, nz.sensor_noise, un.sensor_noise) == (un.seeds, un.dt, trials.NOISE, 0.0)
     with pytest.raises(ValueError, match="unknown conditions"):
-        robustness.default_conditions(names=["icy"])
+        trials.default_conditions(names=["icy"])
 
 
 def test_summary_counts_running_fractions_and_speed_errors():
     S, R, F = costs.STEADY, costs.SUCCESS, costs.FALL
-    rows = robustness.summarise([3.0, 3.9], branch=[[S, R, F, S], [F, F, F, F]],
+    rows = trials.summarise([3.0, 3.9], branch=[[S, R, F, S], [F, F, F, F]],
                                 v_avg=[[3.02, 2.90, 0.0, 3.04], [0.0, 0.0, 0.0, 0.0]], v_tol=0.05)
     a, b = rows
     assert (a["n_runs"], a["n_running"], a["frac_running"], a["n_on_speed"]) == (4, 3, 0.75, 2)
@@ -130,7 +132,8 @@ def write_w_result(folder: Path, terrain: dict | None = None) -> Path:
 
 
 def test_a_w_result_of_several_speeds_runs_each_speed_on_its_own_w(tmp_path):
-    from experiments import policies, results
+    from experiments.runs import policies
+    from experiments.store import results
     from neuromech import wparams
     folder = tmp_path / "w2"
     folder.mkdir()
@@ -151,7 +154,7 @@ def test_a_w_result_of_several_speeds_runs_each_speed_on_its_own_w(tmp_path):
 def test_robustness_of_a_stand_in_gives_fractions_and_errors_and_writes_json_and_markdown(tmp_path):
     res = write_w_result(tmp_path / "w1")
     seen = []
-    report, files = robustness.run_result(res, speeds=[3.0, 3.9], seeds=[1000, 1001, 1002],
+    report, files = trials.run_result(res, speeds=[3.0, 3.9], seeds=[1000, 1001, 1002],
                                           rollouts=stand_in_rollouts(seen))
     assert [c.name for c in seen] == ["unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough",
                                       "noisy_rough"]
@@ -173,7 +176,7 @@ def test_robustness_of_a_stand_in_gives_fractions_and_errors_and_writes_json_and
     # the seeds a search used are refused
     used = write_w_result(tmp_path / "w2", terrain={"kind": "rough", "seeds": [1001]})
     with pytest.raises(ValueError, match=r"seeds \[1001\] were used by the search"):
-        robustness.run_result(used, seeds=[1000, 1001], rollouts=stand_in_rollouts([]))
+        trials.run_result(used, seeds=[1000, 1001], rollouts=stand_in_rollouts([]))
 
 
 def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_path, capsys):
@@ -184,7 +187,7 @@ def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_pat
     one = {"t_reach": [0.0, 13.5], "v_avg": [2.41, 3.88], "fallen": False}
     (res / "best_measures.json").write_text(json.dumps({"searches": [{"best_J": -998.5, "branch": "success",
         "scenarios": {f"acc_seed{k}": one for k in range(3)}}]}))
-    rows = robustness.speed_change_rows(res)
+    rows = trials.speed_change_rows(res)
     assert [r["scenario"] for r in rows] == ["acc_seed0", "acc_seed1", "acc_seed2"]  # one row per course
     row = rows[0]
     assert row["dt_reach"] == pytest.approx(1.5) and row["a_tgt"] == pytest.approx(1.0)
@@ -196,15 +199,15 @@ def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_pat
     m = json.loads((res / "best_measures.json").read_text())
     m["searches"][0]["scenarios"]["acc_seed0"]["v_wrong"] = [0.0, 0.123]
     (res / "best_measures.json").write_text(json.dumps(m))
-    assert robustness.speed_change_rows(res)[0]["v_wrong"] == pytest.approx(0.123)
+    assert trials.speed_change_rows(res)[0]["v_wrong"] == pytest.approx(0.123)
     assert cli.main(["accel", str(res)]) == 0 and "| 0.123 | success |" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------- the real environment, once, tiny
 def test_real_env_robustness_of_a_w_result_runs_end_to_end(tmp_path):
     res = write_w_result(tmp_path / "w_real")
-    cond = robustness.Condition("flat", "flat ground", 5e-4, 0.02, 0.01, "flat", (0,))
-    report, _ = robustness.run_result(res, conditions=[cond], log=None)
+    cond = trials.Condition("flat", "flat ground", 5e-4, 0.02, 0.01, "flat", (0,))
+    report, _ = trials.run_result(res, conditions=[cond], log=None)
     (c,) = report["conditions"]
     (r,) = c["per_speed"]
     assert (c["n_steps"], r["v_tgt"], r["n_runs"]) == (40, 3.0, 1)
@@ -239,7 +242,8 @@ def test_range_arguments_parse_inclusive_ranges_and_lists():
 
 
 def test_a_bad_refinement_is_refused_before_the_calibration_runs(monkeypatch, capsys):
-    from experiments import cli, policies
+    from experiments import cli
+    from experiments.runs import policies
     with pytest.raises(SystemExit):
         cli.parser().parse_args(["speedmap", "R", "--refine-population", "3"])
     assert "argument --refine-population: must be >= 4" in capsys.readouterr().err
@@ -277,7 +281,7 @@ def change_stand_in(seen: list):
 
 
 def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp_path):
-    from experiments import robustness_change as rc
+    from experiments.robustness import change as rc
     res = tmp_path / "K1"
     res.mkdir()
     for f in ("config.resolved.json", "best_K.json"):
@@ -285,7 +289,7 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
     cfg = config.validate(json.loads((res / "config.resolved.json").read_text()), "<t>")
     assert cfg.search == "K" and [s.label for s in cfg.schedule] == ["acc", "dec"]
     # the condition's courses replace the search's: unseen seeds, their height bound, dt
-    un, un3, fl, hd, hdr, nz = robustness.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds=[1000, 1001, 1002])
+    un, un3, fl, hd, hdr, nz = trials.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds=[1000, 1001, 1002])
     specs, = rc.condition_config(cfg, un3).scenario_specs()
     assert [s.label for s in specs] == [f"{lab}_m{e}" for lab in ("acc", "dec") for e in range(3)]
     assert [s.rough_seed for s in specs] == [1000, 1001, 1002] * 2 and {s.rough_amp for s in specs} == {0.03}
@@ -293,12 +297,12 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
     flat, = rc.condition_config(cfg, fl).scenario_specs()
     assert [(s.label, s.rough_seed) for s in flat] == [("acc_m0", None), ("dec_m0", None)]
     assert rc.condition_config(cfg, hd).n_steps == 2 * cfg.n_steps
-    (phase, half_phase), = [robustness.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds=[1000, 1001, 1002],
+    (phase, half_phase), = [trials.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds=[1000, 1001, 1002],
                                                           names=["switch_phase", "half_dt_switch_phase"])]
     moved, = rc.condition_config(cfg, phase).scenario_specs()
     shifts = [s.seg_start[1] - 12.0 for s in moved]
     assert {s.rough_seed for s in moved} == {None} and len(set(shifts)) == 3  # flat, 3 different switch phases
-    assert all(0 < abs(d) <= robustness.SWITCH_JITTER for d in shifts) and shifts[:3] == shifts[3:]
+    assert all(0 < abs(d) <= trials.SWITCH_JITTER for d in shifts) and shifts[:3] == shifts[3:]
     assert half_phase.dt == cfg.dt / 2 and half_phase.n_runs == 3
     seen = []
     report, files = rc.run_change(res, seeds=[1000, 1001, 1002], out=tmp_path / "out", evaluate=change_stand_in(seen))
@@ -323,7 +327,7 @@ def test_a_speed_change_result_is_rerun_on_its_schedules_over_unseen_courses(tmp
 
 
 def test_summary_of_a_speed_change_groups_members_and_keeps_accelerations_of_successes_only():
-    from experiments import robustness_change as rc
+    from experiments.robustness import change as rc
     S, R, F = costs.STEADY, costs.SUCCESS, costs.FALL
     labels = ["C3_dec_m0", "C3_dec_m1", "C3_dec_m2"]
     rows = rc.summarise_change(labels, v_tgt=[[3.9, 2.4]] * 3, seg_start=[[0.0, 12.0]] * 3, branch=[R, S, F],

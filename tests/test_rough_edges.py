@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import cli, results
+from experiments import cli
+from experiments.store import results
 from optim import checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -126,7 +127,7 @@ def test_make_run_can_run_twice_and_its_output_is_ignored():
 
 
 def test_replay_names_a_member_the_result_does_not_have(tmp_path, capsys):
-    from experiments import config
+    from experiments.configs import config
     cfg = config.load("smoke")
     (tmp_path / results.CONFIG_FILE).write_text(cfg.model_dump_json())
     assert cli.main(["replay", str(tmp_path), "--member", "1"]) == 2

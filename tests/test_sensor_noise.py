@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from envs import rollout, scenario, step as st
-from experiments import config
+from experiments.configs import config
 from neuromech import sensors, wparams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -201,7 +201,8 @@ def test_steady_speed_accepts_only_steady_runs_or_with_running_also_unsteady_upr
 
 
 def test_refining_a_refined_result_replaces_its_hold_schedules_instead_of_stacking_them():
-    from experiments import config, policies
+    from experiments.configs import config
+    from experiments.runs import policies
     cfg = config.load("K_search")
     once = policies.refine_config(cfg, (2.4, 3.0, 3.6), population=16, generations=4)
     twice = policies.refine_config(once, (2.2, 3.8), population=16, generations=4)

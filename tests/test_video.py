@@ -1,4 +1,4 @@
-"""Video (experiments/video.py): the render-only MJCF, CPU frames (OSMesa, else Mesa's EGL), encoding.
+"""Video (experiments/figures/video.py): the render-only MJCF, CPU frames (OSMesa, else Mesa's EGL), encoding.
 
 The rendering tests need a software OpenGL (`make video-deps` installs libosmesa6); they are skipped,
 naming the error, only if no OpenGL context can be created at all.
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from experiments import video
+from experiments.figures import video
 
 W, H = 160, 120  # small frames: fast on a CPU
 DIFF = 40  # per-pixel colour difference (0..255, summed over RGB) that counts as "changed"

@@ -12,7 +12,7 @@ import json
 import tomllib
 from pathlib import Path
 
-from experiments.config import CONVERGED_MUSCLE_SUBSTEPS
+from experiments.configs.config import CONVERGED_MUSCLE_SUBSTEPS
 from experiments.paper import rows as R
 from experiments.paper.spec import Pipeline
 

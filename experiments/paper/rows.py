@@ -175,7 +175,7 @@ def sweep(res: Path, counted_v: list[float] | None = None) -> Row:
 
 # ---------------------------------------------------------------- speed changes
 def _accels(res: Path, label: str) -> list[dict]:
-    from experiments.robustness_report import speed_change_rows
+    from experiments.robustness.report import speed_change_rows
     return [r for r in speed_change_rows(res) if r["scenario"].startswith(label + "_") or r["scenario"] == label]
 
 

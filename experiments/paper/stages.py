@@ -1,6 +1,6 @@
 """Running one stage of the pipeline into OUT/<stage>/, from the folders of the stages before it.
 
-Each kind reuses its command: a `run` stage is `experiments.run.run` (checkpoints, `--resume`,
+Each kind reuses its command: a `run` stage is `experiments.runs.run.run` (checkpoints, `--resume`,
 `--max-minutes`, [init] pinning), `speedmap`, `figures` and `robustness` are the `neuromech speedmap`,
 `plot` and `robustness` commands (`experiments.cli` parser), pointed at the upstream folders. A finished
 stage writes OUT/<stage>/stage.json: budget, inputs (path under OUT and sha256), wall time, machine.
@@ -89,7 +89,7 @@ def _record(out: Path, stage: Stage, budget_name: str, inputs: Mapping[str, Path
 # ---------------------------------------------------------------- run stages
 def stage_config_text(pipe: Pipeline, stage: Stage, budget_name: str, inputs: Mapping[str, Path]) -> str:
     """The TOML that `neuromech run` reads for this stage: the packaged config, the budget, the inputs."""
-    from experiments import config as config_mod
+    from experiments.configs import config as config_mod
     cfg = config_mod.load(stage.config).model_dump(mode="json")
     cfg = budget_mod.apply_budget(cfg, budget_name, pipe.budget(budget_name), stage.budgets.get(budget_name, {}))
     if inputs:
@@ -119,7 +119,8 @@ def _improved(history: list[dict], patience: int, min_delta: float) -> bool:
 def run_stage_search(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path],
                      resume: bool, log: Callable[[str], None], max_minutes: float | None = None) -> tuple[str, dict]:
     """`neuromech run` of the stage's config into OUT/<stage>; the paper budget in early-stop chunks."""
-    from experiments import results, run
+    from experiments.runs import run
+    from experiments.store import results
     dest = out / stage.name
     text = stage_config_text(pipe, stage, budget_name, inputs)
     # `neuromech run` reads a TOML file: a temporary one (the run keeps config.resolved.json; a --resume
@@ -136,7 +137,8 @@ def run_stage_search(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, 
 
 def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_file: Path, text: str,
                 resume: bool, log: Callable[[str], None], max_minutes: float | None = None) -> tuple[str, dict]:
-    from experiments import results, run
+    from experiments.runs import run
+    from experiments.store import results
     bud = pipe.budget(budget_name)
     G = int(tomllib.loads(text)["generations"])
     minutes = stage.budgets.get(budget_name, {}).get("max_minutes", bud.get("max_minutes"))
@@ -182,7 +184,7 @@ def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_
 def _provenance(dest: Path, upstream: Path, wall_s: float) -> None:
     """provenance.json of a tool stage's output (a speed map, figures, robustness reports): the plant of the
     result it simulated (its stored config, on this host now) and what the tool cost."""
-    from experiments import provenance, results
+    from experiments.store import provenance, results
     cfg = results.read_config(upstream)
     prov = provenance.record(dest, cfg, generations=0, wall_s=wall_s, process_s=wall_s, first_generation=0)
     prov["notes"] = f"{dest.name}: a tool stage of experiments/paper/pipeline.toml on {rel(upstream)}"
@@ -212,7 +214,7 @@ def run_speedmap(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inpu
 
 
 def run_figures(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
-    from experiments import plots
+    from experiments.figures import plots
     bud = pipe.budget(budget_name)
     made = {}
     for name, figs in bud["figures"].items():
