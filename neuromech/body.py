@@ -203,3 +203,39 @@ class Body:
 
 
 DEFAULT = Body()
+
+
+# ---------------------------------------------------------------- the ankle-angle reference (facts gap 4)
+ANKLE_REFERENCES = ("sole", "ball_line")
+
+
+def ball_line_offset(seg: Segments = Segments()) -> float:
+    """rad, the angle between the sole and the ankle-ball line of S14's raised ankle: atan(0.08 / 0.16) = 26.6 deg."""
+    return math.atan2(seg.ankle_height, seg.ball_x)
+
+
+def with_ankle_reference(body: Body, reference: str) -> Body:
+    """`body` with its ankle numbers (the GAS, SOL and TA phi_ref, phi_max, phi_min at the ankle, and the two
+    ankle stops) read against `reference`.
+
+    "sole" (ours, the default): phi_a is the shank-sole angle, 90 deg with the sole perpendicular to the shank;
+    the numbers are used as tabulated. G06 puts the ankle on the sole line, where the sole and the ankle-ball
+    line are one, so its numbers (which S14 keeps for the stops) mean this.
+    "ball_line": S14's phi_a taken to the ankle-ball line, which S14's 8 cm ankle height tilts
+    `ball_line_offset` (26.6 deg) below the sole; that angle is phi_a + 26.6 deg, so in the plant's phi_a every
+    ankle number moves 26.6 deg down (the stops become 43.4-103.4 deg: 46.6 deg of dorsiflexion, 13.4 deg of
+    plantarflexion). Nothing else changes.
+    """
+    if reference == "sole":
+        return body
+    if reference != "ball_line":
+        raise ValueError(f"ankle reference {reference!r} is not one of {', '.join(ANKLE_REFERENCES)}")
+    d = ball_line_offset(body.seg)
+    t = body.mtu
+    spans = np.abs(t.a[:, 2]) > 0  # GAS, SOL, TA
+    shift = lambda a: np.where(spans, a[:, 2] - d / DEG, a[:, 2])  # noqa: E731  (ankle column, deg)
+    col = lambda a: np.concatenate([a[:, :2], shift(a)[:, None]], axis=1)  # noqa: E731
+    mtu = dataclasses.replace(t, phi_ref_deg=col(t.phi_ref_deg), phi_max_deg=col(t.phi_max_deg),
+                              phi_min_deg=col(t.phi_min_deg))
+    lim = dataclasses.replace(body.limits, ankle_lo=body.limits.ankle_lo - d, ankle_hi=body.limits.ankle_hi - d)
+    return dataclasses.replace(body, mtu=mtu, limits=lim)

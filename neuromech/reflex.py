@@ -29,6 +29,9 @@ S_MIN, S_MAX = 0.01, 1.0  # facts §5: final stimulation clipped to [0.01, 1]
 _K_FACTOR = {"BFSH": 0.8520, "RF": 0.7999, "HAM": 0.8178, "HFL": 1.0045, "GLU": 0.9969}
 
 
+SWING_ALPHA = ("muscle", "joint")  # CtrlConsts.swing_alpha
+
+
 def _f(x, dtype=None) -> jax.Array:
     """A non-weak float array of `dtype` (default: float32, or float64 under x64)."""
     return jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dtype)
@@ -63,14 +66,21 @@ class CtrlConsts:
     l_shank: jax.Array
     f_max: jax.Array
     dt: float = struct.field(pytree_node=False, default=5e-4)
+    # what the swing modules' position maps read (facts §5.1, gap 7; `swing_lengths`): "muscle", the fibre
+    # lengths of RF, HAM, BFSH, HFL, GLU (NT-lib, the default); "joint", the same maps' values of the joint
+    # angles, alpha = phi_h - phi_k / 2 (OR and MA's joint-angle form)
+    swing_alpha: str = struct.field(pytree_node=False, default="muscle")
 
     @classmethod
-    def from_body(cls, body: Body, dt: float, dtype=None) -> "CtrlConsts":
+    def from_body(cls, body: Body, dt: float, dtype=None, swing_alpha: str = "muscle") -> "CtrlConsts":
         """Measurement constants of facts §5.1 from the S14 geometry in `body` (NT-ctrl definitions).
 
         dtype: float dtype of the array fields (default float32, float64 under x64); pass the
         environment's dtype so that the controller does not promote float32 sensors.
+        swing_alpha: "muscle" or "joint" (the field of that name).
         """
+        if swing_alpha not in SWING_ALPHA:
+            raise ValueError(f"swing_alpha {swing_alpha!r} is not one of {', '.join(SWING_ALPHA)}")
         t = body.mtu
         i = {m: MUSCLES.index(m) for m in MUSCLES}
         hip, knee = 0, 1
@@ -97,6 +107,7 @@ class CtrlConsts:
             l_shank=c(body.seg.l_shank),
             f_max=c(t.f_max),
             dt=float(dt),
+            swing_alpha=swing_alpha,
         )
 
 
@@ -182,6 +193,22 @@ def _neg(x):
     return jnp.minimum(x, 0.0)  # [x]-
 
 
+def swing_lengths(cc: CtrlConsts, l, sens: Sensors):
+    """(2, 9) the normalised fibre lengths that the swing modules' position terms and the Sw1-Sw3 thresholds
+    read. "muscle" (NT-lib): the sensed l_CE / l_opt. "joint": for RF and HAM the linear map of facts §5.1 at
+    the leg angle alpha = phi_h - phi_k / 2 (trunk frame), for BFSH at phi_k and for HFL and GLU at phi_h, so
+    that every threshold and target is the joint-angle one of OR and MA (l_RF <= its target iff alpha <=
+    alpha_tgt, and so on) with the gains in their muscle-length units; the other muscles' entries unchanged."""
+    if cc.swing_alpha == "muscle":
+        return l
+    alpha = sens.phi_h - 0.5 * sens.phi_k
+    return (l.at[:, RF].set(1.0 + cc.k_RF * (alpha - cc.alpha_ref_RF))
+            .at[:, HAM].set(1.0 - cc.k_HAM * (alpha - cc.alpha_ref_HAM))
+            .at[:, BFSH].set(1.0 + cc.k_BFSH * (sens.phi_k - cc.phi_ref_BFSH))
+            .at[:, HFL].set(1.0 + cc.k_HFL * (sens.phi_h - cc.phi_ref_HFL))
+            .at[:, GLU].set(1.0 - cc.k_GLU * (sens.phi_h - cc.phi_ref_GLU)))
+
+
 def _swing_terms(cc: CtrlConsts, p, l, v, a_tgt):
     """Swing-module laws M6-M10 per leg, before phase gating; each value (2,).
 
@@ -248,7 +275,7 @@ class _Phases:
 
 
 def _phases(cc: CtrlConsts, p, sens: Sensors, cs: CtrlState, tg: _Targets) -> _Phases:
-    l, v = sens.l_ce, sens.v_ce
+    l, v = swing_lengths(cc, sens.l_ce, sens), sens.v_ce
     stance = sens.contact > 0.5
     swing = ~stance
     ds = stance[0] & stance[1]
@@ -345,7 +372,7 @@ def control(cc: CtrlConsts, w: jax.Array, sens: Sensors, cs: CtrlState, mod: Mod
         g = _gates(p, ph, L[::-1], F.dtype)
 
         # --- swing modules M6-M10 (facts §5.3) ---
-        t = _swing_terms(cc, p, l, v, tg.a_tgt)
+        t = _swing_terms(cc, p, swing_lengths(cc, l, sens), v, tg.a_tgt)
         hfl_sw = g.k6 * t["HFL6"] + g.g4 * t["HFL10"]
         glu_sw = g.k6 * t["GLU6"] + g.g4 * t["GLU10"]
         ham_sw = g.g3 * t["HAM9"]

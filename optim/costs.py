@@ -67,6 +67,9 @@ class Thresholds:
                   docs/human_gait.md): add lean_weight x |trunk_mean - lean_target| + lean_sd_weight x
                   trunk_sd (`Measures.trunk_mean`, `trunk_sd`: the window mean and standard deviation of
                   the trunk pitch). 0 (default): off.
+    speed_weight: s/m; optional speed-hold term of Eq. (2a) only (ours, docs/human_gait.md): adds
+                  speed_weight x sum |v_avg - v_tgt| on top of the paper's c1 = 100, so that a search under
+                  the human-gait terms cannot buy cadence with speed. 0 (default): off.
     """
 
     d_steady_max: float = 0.5
@@ -81,6 +84,7 @@ class Thresholds:
     lean_weight: float = 0.0
     lean_target: float = 0.0
     lean_sd_weight: float = 0.0
+    speed_weight: float = 0.0
 
     @property
     def constrained(self) -> bool:
@@ -236,9 +240,16 @@ def optional_terms(m, th: Thresholds):
     return joint_stop_term(m, th) + ground_force_term(m, th) + human_terms(m, th)
 
 
+def speed_hold_term(m, sc, th: Thresholds):
+    """The optional speed-hold term of Eq. (2a) (Thresholds.speed_weight), 0 when off (static: no trace)."""
+    if th.speed_weight == 0.0:
+        return 0.0
+    return th.speed_weight * _speed_error(_clean(m.v_avg), sc.v_tgt)
+
+
 def J_w(m, sc, th: Thresholds = Thresholds()):
     """() cost of Eq. (2) for one rollout; finite for every input."""
-    extra = optional_terms(m, th)
+    extra = optional_terms(m, th) + speed_hold_term(m, sc, th)
     a = steady_run(_clean(m.v_avg), sc.v_tgt, _clean(m.cost_of_transport) + extra)
     values = jnp.stack((a, a) + _upper_branches(m, sc))  # slot SUCCESS unused by Eq. (2)
     return values[branch_w(m, th)]

@@ -19,8 +19,7 @@ import pydantic
 from pydantic import BaseModel, Field
 
 from envs.scenario import ScenarioSpec
-from experiments.configs.sections import (  # noqa: F401  (re-exported: callers import the sections from here)
-    DcConfig, Init, Push, Schedule, Speed, Strategy, Sweep, Terrain, _Model)
+from experiments.configs.sections import DcConfig, Init, Push, Schedule, Speed, Sweep, Terrain, _Model
 from experiments.configs.ensemble import Robust, expand
 
 CONFIG_DIR = Path(__file__).resolve().parent
@@ -103,6 +102,14 @@ class Config(_Model):
     lean_weight: float = Field(0.0, ge=0.0, le=100.0)
     lean_target_deg: float = Field(0.0, ge=-30.0, le=45.0)
     lean_sd_weight: float = Field(0.0, ge=0.0, le=100.0)
+    # s/m, the optional speed-hold term of Eq. (2a), w searches only (optim.costs.Thresholds.speed_weight); 0: off
+    speed_weight: float = Field(0.0, ge=0.0, le=10000.0)
+    # model variants where the sources are ambiguous (docs/human_gait.md); the defaults are the plant every
+    # committed result ran on. ankle_reference: what S14's ankle numbers are measured to (neuromech.body.
+    # with_ankle_reference: "sole", or "ball_line", 26.6 deg apart); swing_leg_angle: what the swing modules'
+    # position maps read (neuromech.reflex.swing_lengths: "muscle" lengths, NT-lib; "joint" angles, OR/MA)
+    ankle_reference: Literal["sole", "ball_line"] = "sole"
+    swing_leg_angle: Literal["muscle", "joint"] = "muscle"
 
     def plant_step_warning(self) -> str | None:
         """A warning when the plant step dt / substeps or its muscle substeps are coarser than the converged
@@ -124,6 +131,7 @@ class Config(_Model):
                                 lean_weight=self.lean_weight * 180.0 / math.pi,
                                 lean_target=math.radians(self.lean_target_deg),
                                 lean_sd_weight=self.lean_sd_weight * 180.0 / math.pi,
+                                speed_weight=self.speed_weight,
                                 v_wrong_max=float("inf") if self.v_wrong_max is None else self.v_wrong_max)
 
     @pydantic.field_validator("dt")
@@ -169,6 +177,8 @@ class Config(_Model):
             if self.v_wrong_max is not None:
                 raise ValueError("v_wrong_max constrains speed changes (Eq. (3)); a w search runs at constant v_tgt")
         else:
+            if self.speed_weight:
+                raise ValueError("speed_weight is a term of Eq. (2a), w searches only; Eq. (3) weighs its speeds itself")
             if self.v_tgt is not None or self.sweep is not None:
                 raise ValueError(f"a {self.search} search takes its speeds from schedule, not v_tgt/sweep")
             if not self.schedule:
@@ -240,9 +250,15 @@ class Config(_Model):
         """The keywords of `envs.step.EnvConsts.build` this config sets (every run, replay and recording
         builds its environment from them)."""
         fused = self.backend == "fused"
-        return dict(dt=self.dt, backend="planar" if fused else self.backend, substeps=self.substeps,
-                    muscle_substeps=self.muscle_substeps, kernel="fused" if fused else "jax",
-                    sensor_noise=self.robust is not None and self.robust.sensor_noise > 0)
+        kw = dict(dt=self.dt, backend="planar" if fused else self.backend, substeps=self.substeps,
+                  muscle_substeps=self.muscle_substeps, kernel="fused" if fused else "jax",
+                  sensor_noise=self.robust is not None and self.robust.sensor_noise > 0)
+        if self.ankle_reference != "sole":  # the default plant's keywords stay as they were
+            from neuromech.body import DEFAULT, with_ankle_reference
+            kw["body"] = with_ankle_reference(DEFAULT, self.ankle_reference)
+        if self.swing_leg_angle != "muscle":
+            kw["swing_alpha"] = self.swing_leg_angle
+        return kw
 
     @property
     def n_members(self) -> int:

@@ -10,6 +10,9 @@ Results committed before `experiments.store.provenance` existed lack two things:
    script: whoever adds a Config key adds its row here and runs this again.
 2. provenance.json: written here from `RECONSTRUCTED` (each result's commit, device and wall time as its
    commit message and docs/REPRODUCTION.md at commit 85ad9b1 state them), marked `reconstructed`.
+Every other result folder in the checkout (`run_folders`: a config.resolved.json under results/ or
+tests/data/ that git does not ignore, stored by a run with its own provenance.json) gets step 1 alone: a
+key added after its run is filled from `KEY_HISTORY` as above, its provenance left as the run wrote it.
 It also rewrites the absolute paths of config.resolved.json and init/pinned.json relative to the
 repository root, through the folder moves of commit 099b3f0 (`MOVED`). --check: change nothing, exit 1
 when a file would change.
@@ -41,6 +44,9 @@ KEY_HISTORY = {
     "lean_weight": ("f8424d2", 0.0, "no trunk-lean term before the key"),
     "lean_target_deg": ("f8424d2", 0.0, "unused: lean_weight 0"),
     "lean_sd_weight": ("f8424d2", 0.0, "no trunk-lean variation term before the key"),
+    "speed_weight": ("HEAD", 0.0, "no speed-hold term before the key"),
+    "ankle_reference": ("HEAD", "sole", "phi_a to the sole, as the plant always measured it"),
+    "swing_leg_angle": ("HEAD", "muscle", "the swing maps read the muscle lengths (NT-lib), as always"),
 }
 
 # the folder moves of 099b3f0 (results/<old> -> new); removed folders stay named as they were (commit 85ad9b1)
@@ -160,8 +166,26 @@ def provenance_of(folder: str, cfg, notes: list[str]) -> dict:
     }
 
 
+def run_folders() -> list[str]:
+    """Result folders outside RECONSTRUCTED (repository-relative): each config.resolved.json under results/
+    or tests/data/ that git does not ignore."""
+    found = sorted(str(p.parent.relative_to(ROOT)) for d in ("results", "tests/data")
+                   for p in (ROOT / d).rglob(results.CONFIG_FILE))
+    ignored = set(subprocess.run(["git", "-C", str(ROOT), "check-ignore", *found], capture_output=True,
+                                 text=True).stdout.split()) if found else set()
+    return [f for f in found if f not in RECONSTRUCTED and f not in ignored and "checkpoints" not in f]
+
+
 def main(check: bool = False) -> int:
     changed = []
+    for folder in run_folders():  # step 1 only: the keys added after the run
+        cpath = ROOT / folder / results.CONFIG_FILE
+        data, notes = complete(json.loads(cpath.read_text()), str(cpath))
+        text = results.config_text(config_mod.validate(data, cpath))
+        if notes and cpath.read_text() != text:
+            changed.append(str(cpath.relative_to(ROOT)))
+            if not check:
+                cpath.write_text(text)
     for folder in RECONSTRUCTED:
         res = ROOT / folder
         cpath = res / results.CONFIG_FILE
