@@ -7,6 +7,7 @@ import pytest
 
 from experiments.configs import config
 from experiments.configs.config import Config, ConfigError
+from experiments.configs.sections import Terrain
 
 PAPER_CONFIGS = {"w_3ms_rough", "w_sweep", "K_search", "fig6_tracking", "smoke",
                  *(f"dc_C{i}_{d}" for i in range(1, 6) for d in ("acc", "dec"))}
@@ -186,7 +187,7 @@ def test_wrong_way_constraint_is_a_positive_speed_for_speed_change_searches_only
 
 
 def test_k_search_layout_sums_acc_and_dec_and_averages_terrain_seeds():
-    cfg = config.load("K_search").model_copy(update={"terrain": config.Terrain(kind="rough", seeds=(0, 1))})
+    cfg = config.load("K_search").model_copy(update={"terrain": Terrain(kind="rough", seeds=(0, 1))})
     specs = cfg.scenario_specs()
     assert len(specs) == 1 and [s.label for s in specs[0]] == ["acc_seed0", "acc_seed1", "dec_seed0", "dec_seed1"]
     assert specs[0][0].v_tgt == (2.4, 3.9) and specs[0][0].seg_start == (0.0, 12.0)

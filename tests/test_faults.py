@@ -18,7 +18,7 @@ import pytest
 
 from experiments import cli
 from experiments.runs import run as run_mod, runner
-from experiments.store import results
+from experiments.store import provenance, results
 from optim import checkpoint
 from optim.search import Search
 
@@ -49,7 +49,7 @@ def fake_env(monkeypatch):
         n = sum(len(per) for per in cfg.scenario_specs())
         v = jnp.full((n, 1), 3.0)
         return columns(FakeScenario(v_tgt=v, seg_start=jnp.zeros_like(v), win_end=jnp.full_like(v, 1.5)))
-    monkeypatch.setattr(run_mod.runner, "build_columns", build_columns)
+    monkeypatch.setattr(runner, "build_columns", build_columns)
     monkeypatch.setattr(run_mod, "Search", functools.partial(Search, evaluate=stand_in(sphere)))
 
 
@@ -134,7 +134,7 @@ def test_ctrl_c_leaves_the_best_and_history_of_the_finished_generations(tmp_path
     with pytest.raises(KeyboardInterrupt):
         go(cfg, out, generations=8)
     assert best(out)["generation"] == 3 and [r[0] for r in history(out)[1:]] == ["0", "1", "2"]
-    assert json.loads((out / results.PROVENANCE_FILE).read_text())["cost"]["generations"] == 3
+    assert json.loads((out / provenance.PROVENANCE_FILE).read_text())["cost"]["generations"] == 3
     monkeypatch.setattr(Search, "step", real)
     assert go(cfg, out, resume=True, generations=8) == 0  # and it goes on from there
     whole = tmp_path / "w"
@@ -232,7 +232,7 @@ def test_a_resume_of_a_run_stopped_before_its_first_checkpoint_starts_it_again(t
     assert go(cfg, out, generations=1) == 0
     shutil.rmtree(out / results.CHECKPOINTS)
     for f in results.holds_result(out):
-        if f not in (results.CONFIG_FILE, results.PROVENANCE_FILE):
+        if f not in (results.CONFIG_FILE, provenance.PROVENANCE_FILE):
             (out / f).unlink()
     assert go(cfg, out, resume=True, generations=2) == 0  # only its own config, pins, provenance: allowed
     assert best(out)["generation"] == 2

@@ -11,6 +11,10 @@ import pytest
 
 from experiments import cli
 from experiments.figures import plots
+from experiments.figures.fig3 import fig3, fig3_measures
+from experiments.figures.fig4 import fig4
+from experiments.figures.gait_cycles import N_CYCLE, touchdowns
+from experiments.figures.speed import fig5, fig6
 from experiments.runs import recording
 from experiments.store import results
 
@@ -101,27 +105,27 @@ def test_touchdowns_found_at_force_rise_and_bounces_ignored():
     t = np.arange(0, 3.0, 0.001)
     fn = np.where((t % 1.0) < 0.3, 500.0, 0.0)
     fn[(t > 0.32) & (t < 0.34)] = 500.0  # a bounce 20 ms after lift-off: not a touch-down
-    tds, los = plots.touchdowns(t, fn)
+    tds, los = touchdowns(t, fn)
     np.testing.assert_allclose(tds, [1.0, 2.0], atol=1e-3)  # t = 0 starts in contact: no touch-down
     np.testing.assert_allclose(los, [0.34, 1.3, 2.3], atol=1e-3)
 
 
 def test_fig3_plots_cycle_mean_of_trajectory_in_paper_sign_convention():
     d = synthetic_trajectory()
-    fig = plots.fig3(d)
+    fig = fig3(d)
     g = fig.fig3_data["v3.00"]
     assert g["bounds"].shape == (4, 2) and g["in_window"]  # cycles starting at 1.05, 1.75, 2.45, 3.15 s
     np.testing.assert_allclose(g["bounds"][:, 0], [1.05, 1.75, 2.45, 3.15], atol=1e-3)
     lines = _lines(fig)
-    expect = _shape(np.linspace(0.0, 1.0, plots.N_CYCLE))  # periodic: phase 1 = phase 0
+    expect = _shape(np.linspace(0.0, 1.0, N_CYCLE))  # periodic: phase 1 = phase 0
     for key, ref in expect.items():
         ln = lines[f"v3.00:{key}"]
-        np.testing.assert_allclose(ln.get_xdata(), np.linspace(0, 100, plots.N_CYCLE))
+        np.testing.assert_allclose(ln.get_xdata(), np.linspace(0, 100, N_CYCLE))
         tol = TORQUE_TOL if key.startswith("tau") else ANGLE_TOL
         np.testing.assert_allclose(ln.get_ydata(), ref, atol=tol, err_msg=key)
         assert np.all(g[key].std(axis=0) < tol), key  # periodic data: the cycles agree
     grf = lines["v3.00:grf"].get_ydata()
-    p = np.linspace(0.0, 1.0, plots.N_CYCLE)
+    p = np.linspace(0.0, 1.0, N_CYCLE)
     np.testing.assert_allclose(grf, _fn(p) / (MASS * 9.81), atol=0.02)  # body weights
     np.testing.assert_allclose(np.nanmean(g["stance_pct"]), 100 * STANCE, atol=0.2)
     np.testing.assert_allclose(g["speed"], 3.0, atol=1e-6)
@@ -134,16 +138,16 @@ def test_fig3_draws_the_window_its_measure_table_measures_the_last_of_a_schedule
     d = synthetic_trajectory(v_seg=(3.0, 3.0), seg_start=(0.0, 3.0), t_end=6.0)
     d["win_start"][:] = (1.0, 3.5)  # two v_avg windows: Fig. 3 and fig3_measures both take the last
     d["win_end"][:] = (2.9, 6.0)
-    g = plots.fig3(d).fig3_data["v3.00"]
+    g = fig3(d).fig3_data["v3.00"]
     assert g["in_window"]
     np.testing.assert_allclose(g["bounds"][:, 0], [3.85, 4.55, 5.25], atol=1e-3)
-    assert "v3.00" in plots.fig3_measures(d)
+    assert "v3.00" in fig3_measures(d)
 
 
 def test_fig3_draws_each_human_curve_once_per_panel_also_where_it_has_fewer_speeds():
     d = synthetic_trajectory(labels=("slow", "fast"))
     d["qpos"][1][:, 0] = 0.5 + 4.0 * d["t"][1]  # the second rollout at 4 m/s: human curves at 3 and 4 m/s
-    fig = plots.fig3(d)
+    fig = fig3(d)
     for ax in fig.axes:
         human = [ln.get_label() for ln in ax.get_lines() if str(ln.get_gid()).startswith("human:")]
         assert len(human) == len(set(human)), human  # label = the human curve's own speed and source
@@ -178,7 +182,7 @@ def test_gait_measures_count_stances_of_both_legs_and_not_a_swing_foot_grazing_t
 def test_fig3_skips_rollout_without_complete_cycle_with_message():
     d = synthetic_trajectory(t_end=0.6, win=(0.0, 0.6))  # one touch-down only
     msgs = []
-    assert plots.fig3(d, msgs.append) is None
+    assert fig3(d, msgs.append) is None
     assert any("no complete gait cycle" in m for m in msgs)
 
 
@@ -211,7 +215,7 @@ def test_fig5_lines_equal_trajectory_speeds_through_speed_change(tmp_path):
     res = make_result(tmp_path, d)
     out = plots.plot_result(res, figs=(5, 6), record=False)
     assert set(out) == {5} and all(p.is_file() for p in out[5])  # 2 segments: Fig. 5, not Fig. 6
-    lines = _lines(plots.fig5(results.load_trajectory(res / results.TRAJ_FILE)))
+    lines = _lines(fig5(results.load_trajectory(res / results.TRAJ_FILE)))
     for r, lab in enumerate(("acc", "dec")):
         for key in ("v_step", "v_tgt", "vx"):
             np.testing.assert_array_equal(lines[f"{lab}:{key}"].get_ydata(), d[key][r])
@@ -224,7 +228,7 @@ def test_fig6_lines_equal_trajectory_for_tracking_schedule(tmp_path):
     res = make_result(tmp_path, d)
     out = plots.plot_result(res, figs=(5, 6), record=False)
     assert set(out) == {6} and (res / "fig6.png").is_file() and (res / "fig6.svg").is_file()
-    lines = _lines(plots.fig6(d))
+    lines = _lines(fig6(d))
     np.testing.assert_array_equal(lines["track:v_tgt"].get_ydata(), d["v_tgt"][0])
     np.testing.assert_array_equal(lines["track:v_step"].get_ydata(), d["v_step"][0])
 
@@ -250,7 +254,7 @@ def test_fig4_plots_sweep_speeds_and_step_lengths_of_steady_searches(tmp_path):
     _sweep(res)
     assert cli.main(["plot", str(res), "--figs", "4"]) == 0
     assert (res / "fig4.png").is_file() and (res / "fig4.svg").is_file()
-    lines = _lines(plots.fig4(res))
+    lines = _lines(fig4(res))
     a, b = lines["fig4a_steady"], lines["fig4b_steady"]
     np.testing.assert_allclose(a.get_xdata(), [2.4, 3.6])
     np.testing.assert_allclose(a.get_ydata(), [2.40, np.nan], equal_nan=True)  # mean over seeds; nan kept
@@ -355,7 +359,7 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
     assert seen == {"speeds": [2.4, 3.0, 4.2], "start_speed": "v_tgt"}  # the result's own start
     assert [r["branch"] for r in kc["K"]] == ["steady", "steady", "fall"] and "K_speedmap" not in kc
     assert (res / results.KCURVE_FILE).is_file()
-    fig = plots.fig4(res, progress=lambda m: None, record=False)  # reads the stored kcurve.json
+    fig = fig4(res, progress=lambda m: None, record=False)  # reads the stored kcurve.json
     lines = _lines(fig)
     np.testing.assert_allclose(lines["fig4a_K"].get_xdata(), [2.4, 3.0])  # the fall is not drawn
     np.testing.assert_allclose(lines["fig4a_K"].get_ydata(), [0.9 * 2.4 + 0.3, 0.9 * 3.0 + 0.3], rtol=1e-6)

@@ -12,6 +12,7 @@ import pytest
 
 from experiments.configs import config
 from experiments.robustness import trials
+from experiments.robustness.report import speed_change_rows
 from experiments.runs import runner
 from experiments.configs.config import ConfigError
 
@@ -187,7 +188,7 @@ def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_pat
     one = {"t_reach": [0.0, 13.5], "v_avg": [2.41, 3.88], "fallen": False}
     (res / "best_measures.json").write_text(json.dumps({"searches": [{"best_J": -998.5, "branch": "success",
         "scenarios": {f"acc_seed{k}": one for k in range(3)}}]}))
-    rows = trials.speed_change_rows(res)
+    rows = speed_change_rows(res)
     assert [r["scenario"] for r in rows] == ["acc_seed0", "acc_seed1", "acc_seed2"]  # one row per course
     row = rows[0]
     assert row["dt_reach"] == pytest.approx(1.5) and row["a_tgt"] == pytest.approx(1.0)
@@ -199,7 +200,7 @@ def test_table_i_acceleration_is_dv_over_time_to_reach_and_cli_prints_it(tmp_pat
     m = json.loads((res / "best_measures.json").read_text())
     m["searches"][0]["scenarios"]["acc_seed0"]["v_wrong"] = [0.0, 0.123]
     (res / "best_measures.json").write_text(json.dumps(m))
-    assert trials.speed_change_rows(res)[0]["v_wrong"] == pytest.approx(0.123)
+    assert speed_change_rows(res)[0]["v_wrong"] == pytest.approx(0.123)
     assert cli.main(["accel", str(res)]) == 0 and "| 0.123 | success |" in capsys.readouterr().out
 
 

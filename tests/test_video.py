@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from experiments.figures import video
+from experiments.figures import video, video_encode
 
 W, H = 160, 120  # small frames: fast on a CPU
 DIFF = 40  # per-pixel colour difference (0..255, summed over RGB) that counts as "changed"
@@ -91,7 +91,7 @@ def _traj(n=12):
 
 
 def test_video_of_stored_trajectory_has_one_frame_per_sample_at_fps(gl, tmp_path):
-    if video.encoder() == "gif":
+    if video_encode.encoder() == "gif":
         pytest.skip("no mp4 encoder (pip install -e '.[video]'); the GIF path is tested below")
     out = video.render_trajectory(_traj(), tmp_path / "run.mp4", fps=50, size=(W, H), progress=lambda m: None)
     assert out == tmp_path / "run.mp4" and out.stat().st_size > 1000
@@ -153,7 +153,7 @@ def test_mp4_goes_through_imageio_ffmpeg_write_frames(tmp_path, monkeypatch):
 
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", types.SimpleNamespace(write_frames=write_frames))
     frames = [np.full((H, W, 3), k, np.uint8) for k in range(3)]
-    out = video.write_video(iter(frames), tmp_path / "x.mp4", fps=25, size=(W, H), progress=lambda m: None)
+    out = video_encode.write_video(iter(frames), tmp_path / "x.mp4", fps=25, size=(W, H), progress=lambda m: None)
     assert out == tmp_path / "x.mp4" and out.stat().st_size == 3 * W * H * 3
     assert got["size"] == (W, H) and got["kw"]["fps"] == 25 and got["closed"] and len(got["frames"]) == 3
     assert not list(tmp_path.glob("*.tmp*"))

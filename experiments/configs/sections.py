@@ -3,7 +3,7 @@
 Each is a frozen, strict pydantic model with its own ranges and cross-key checks; `experiments.configs.config.Config`
 composes them with the top-level keys and the checks that span sections. They live apart from `Config`
 so that a section can be read, and its rules changed, without the loading and error formatting around
-it; `experiments.configs.config` re-exports every name here, so callers import them from there as before.
+it.
 """
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ message, never an error.
 
 Each figure family is its own module: `experiments.figures.fig3` (with the gait-cycle analysis of
 `experiments.figures.gait_cycles` and the human curves), `experiments.figures.fig4`, `experiments.figures.speed`
-(Figs. 5 and 6). This one picks the figures of a result and saves them; it re-exports their names.
+(Figs. 5 and 6). This one picks the figures of a result and saves them.
 """
 from __future__ import annotations
 
@@ -28,12 +28,10 @@ from typing import Sequence
 
 from experiments.runs import recording
 from experiments.store import results
-from experiments.figures.gait_cycles import (  # noqa: F401  (re-exported: callers import them from here)
-    G, N_CYCLE, TD_DEBOUNCE, TD_THRESHOLD, cycle_quantities, gait_cycles, touchdowns)
-from experiments.figures.common import Progress, _figure, _save, _say  # noqa: F401
-from experiments.figures.fig3 import FIG3_PANELS, _human_fig3, fig3, fig3_measures  # noqa: F401
-from experiments.figures.fig4 import HUMAN_STEP_LENGTH, _pooled_w_rows, _sweep_rows, fig4  # noqa: F401
-from experiments.figures.speed import _speed_rollouts, fig5, fig6, speed_figure  # noqa: F401
+from experiments.figures.common import Progress, _save, _say
+from experiments.figures.fig3 import fig3, fig3_measures
+from experiments.figures.fig4 import fig4
+from experiments.figures.speed import fig5, fig6
 
 FIGS = (3, 4, 5, 6)
 

@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-# encoding (mp4/GIF, the text overlay) lives in video_encode; re-exported for the callers of this module
-from experiments.figures.video_encode import Progress, _say, encoder, overlay_text, write_video  # noqa: F401
+from experiments.figures.video_encode import Progress, _say, overlay_text, write_video
 
 DEFAULT_FPS = 50
 DEFAULT_SIZE = (640, 360)  # width, height (px)

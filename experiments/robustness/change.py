@@ -26,9 +26,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from experiments.robustness import trials
-from experiments.robustness.report import _fmt, _thresholds_json, condition_head
+from experiments.robustness.report import CONDITIONS, _fmt, _thresholds_json, condition_head
 
-CHANGE_CONDITIONS = trials.CONDITIONS + trials.CHANGE_ONLY
+CHANGE_CONDITIONS = CONDITIONS + trials.CHANGE_ONLY
 FILE = "robustness_change"  # RESULT/robustness_change.json, .md
 
 

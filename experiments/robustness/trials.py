@@ -31,8 +31,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from experiments.robustness.report import (  # noqa: F401  (re-exported: callers import them from here)
-    CONDITIONS, SETTLE, T_SIM, _f, _fmt, _thresholds_json, markdown, speed_change_rows, speed_change_table)
+from experiments.robustness.report import CONDITIONS, SETTLE, T_SIM, _thresholds_json, markdown
 
 DEFAULT_SEEDS = tuple(range(1000, 1010))  # terrain seeds no packaged search uses (they use 0)
 K_SPEEDS = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)  # m/s, default commanded speeds of a K or dc result

@@ -233,6 +233,6 @@ def refine(result: str | Path, out: str | Path, *, generations: int, speedmap: s
     pinning.pin(cfg, out)  # its [init] (the w rows Fig. 4 shows beside it), as every result keeps it
     checkpoint.write_json(out / "best_K.json", {**maps.k_to_dict(km.policy(z), names), "meta": meta})
     save(out / "speedmap.json", km.speedmap(z), meta)
-    checkpoint.write_atomic(out / results.PROVENANCE_FILE, provenance.text(provenance.record(  # as every result
+    checkpoint.write_atomic(out / provenance.PROVENANCE_FILE, provenance.text(provenance.record(  # as every result
         out, cfg, generations=generations, wall_s=wall, process_s=wall, first_generation=0)))
     return meta

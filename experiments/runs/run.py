@@ -79,7 +79,7 @@ def _typical_generation(history: list[list]) -> float | None:
 
 # ---------------------------------------------------------------- before anything runs (writes nothing)
 # what a run of ours may leave in its folder before its first checkpoint: a --resume may start it again
-OWN_BEFORE_CHECKPOINT = {results.CONFIG_FILE, results.PROVENANCE_FILE, pinning.PIN_DIR}
+OWN_BEFORE_CHECKPOINT = {results.CONFIG_FILE, provenance.PROVENANCE_FILE, pinning.PIN_DIR}
 
 
 def _check_writable(out: Path) -> None:
@@ -294,7 +294,7 @@ def run(args: RunArgs) -> int:
     prov = lambda g_done: provenance.record(out, cfg, generations=g_done, wall_s=time.perf_counter() - t_start,
                                             process_s=time.perf_counter() - t_process, first_generation=g0,
                                             devices=args.devices)
-    checkpoint.write_atomic(out / results.PROVENANCE_FILE, provenance.text(prov(g0)))
+    checkpoint.write_atomic(out / provenance.PROVENANCE_FILE, provenance.text(prov(g0)))
 
     S, G = problem.n_search, cfg.generations
     if G == 0:  # evaluation only (e.g. fig6_tracking): score the initial parameters

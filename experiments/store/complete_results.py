@@ -44,9 +44,9 @@ KEY_HISTORY = {
     "lean_weight": ("f8424d2", 0.0, "no trunk-lean term before the key"),
     "lean_target_deg": ("f8424d2", 0.0, "unused: lean_weight 0"),
     "lean_sd_weight": ("f8424d2", 0.0, "no trunk-lean variation term before the key"),
-    "speed_weight": ("HEAD", 0.0, "no speed-hold term before the key"),
-    "ankle_reference": ("HEAD", "sole", "phi_a to the sole, as the plant always measured it"),
-    "swing_leg_angle": ("HEAD", "muscle", "the swing maps read the muscle lengths (NT-lib), as always"),
+    "speed_weight": ("b8dd806", 0.0, "no speed-hold term before the key"),
+    "ankle_reference": ("b8dd806", "sole", "phi_a to the sole, as the plant always measured it"),
+    "swing_leg_angle": ("b8dd806", "muscle", "the swing maps read the muscle lengths (NT-lib), as always"),
 }
 
 # the folder moves of 099b3f0 (results/<old> -> new); removed folders stay named as they were (commit 85ad9b1)

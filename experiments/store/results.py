@@ -48,9 +48,8 @@ CHECKPOINTS = "checkpoints"
 TRAJ_FILE = "trajectory.npz"
 KCURVE_FILE = "kcurve.json"
 SPEEDMAP_FILE = "speedmap.json"
-PROVENANCE_FILE = provenance.PROVENANCE_FILE
 # a folder holding any of these holds a result: a new run into it needs --resume or --overwrite
-RESULT_FILES = (CONFIG_FILE, HISTORY_FILE, MEASURES_FILE, SWEEP_FILE, K_FILE, PROVENANCE_FILE)
+RESULT_FILES = (CONFIG_FILE, HISTORY_FILE, MEASURES_FILE, SWEEP_FILE, K_FILE, provenance.PROVENANCE_FILE)
 
 HISTORY_COLUMNS = ("generation", "search", "v_tgt", "best_J", "mean_J", "sigma", "best_so_far", "wall_s",
                    "n_success", "n_steady", "n_double_stance", "n_non_steady", "n_fall")
@@ -300,7 +299,7 @@ def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, ge
     if history is not None:
         files[out / HISTORY_FILE] = history_csv(history)
     if prov is not None:
-        files[out / PROVENANCE_FILE] = provenance.text(prov)
+        files[out / provenance.PROVENANCE_FILE] = provenance.text(prov)
     write_together(files)
     return list(files)
 
