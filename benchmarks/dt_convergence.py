@@ -29,7 +29,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from envs import rollout, scenario, step as st  # noqa: E402
+from envs import physics, rollout, scenario, step as st  # noqa: E402
 from experiments.figures.human import MIN_STANCE  # noqa: E402  (a graze is not a stance, as Fig. 3's table)
 from neuromech import wparams  # noqa: E402
 from optim import costs  # noqa: E402
@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     p.add_argument("--dts", type=str, default=",".join(f"{d:g}" for d in DTS_MS), help="ms, comma list")
     p.add_argument("--backend", choices=("planar", "mjx"), default="planar")
     p.add_argument("--substeps", type=str, default="1", help="skeleton substeps per dt: one value, or one per dt")
-    p.add_argument("--muscle-substeps", type=int, default=st.physics.MUSCLE_SUBSTEPS, help="muscle substeps (with --dts)")
+    p.add_argument("--muscle-substeps", type=int, default=physics.MUSCLE_SUBSTEPS, help="muscle substeps (with --dts)")
     p.add_argument("--rows", type=str, default=None,
                    help="dt_ms:substeps:muscle_substeps,... in table order, the last the reference (overrides --dts)")
     p.add_argument("--md", type=str, default=None, help="write the table as markdown here")

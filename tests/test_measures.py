@@ -11,8 +11,9 @@ import pytest
 
 from envs import measures as M
 from envs.scenario import make
+from neuromech.body import DEFAULT, G
 
-BW = M.DEFAULT.seg.mass * M.G  # N, body weight
+BW = DEFAULT.seg.mass * G  # N, body weight
 DT = 0.005  # s; every event time below is a whole number of steps, so the answers are exact
 P, C = 140, 50  # stride period 0.7 s, contact 0.25 s per leg; step time 0.35 s, flight 0.1 s/step
 REACH = 0.3  # m, the foot is placed this far ahead of the pelvis at touch-down

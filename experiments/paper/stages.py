@@ -2,7 +2,7 @@
 
 Each kind reuses its command: a `run` stage is `experiments.runs.run.run` (checkpoints, `--resume`,
 `--max-minutes`, [init] pinning), `speedmap`, `figures` and `robustness` are the `neuromech speedmap`,
-`plot` and `robustness` commands (`experiments.cli` parser), pointed at the upstream folders. A finished
+`plot` and `robustness` commands (`neuromech`'s own parsers of them), pointed at the upstream folders. A finished
 stage writes OUT/<stage>/stage.json: budget, inputs (path under OUT and sha256), wall time, machine.
 """
 from __future__ import annotations
@@ -192,8 +192,13 @@ def _provenance(dest: Path, upstream: Path, wall_s: float) -> None:
 
 
 def _cli(argv: list[str]) -> int:
-    from experiments import cli
-    args = cli.parser().parse_args(argv)
+    """A `speedmap` or `robustness` command, parsed as `neuromech` parses it, by the parser of those commands
+    (the pipeline stands below the command line: `experiments.cli` imports it, not the other way round)."""
+    import argparse
+    from experiments.robustness import cli
+    p = argparse.ArgumentParser(prog="neuromech")
+    cli.add_commands(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
     return int(args.func(args) or 0)
 
 
