@@ -131,3 +131,32 @@ def test_the_fused_kernel_refuses_the_joint_reading(tmp_path):
     kw = _cfg(tmp_path, 'swing_leg_angle = "joint"\nbackend = "planar"\n').env_kwargs()
     assert kw["swing_alpha"] == "joint"
     assert step.EnvConsts.build(**kw).ctrl.swing_alpha == "joint"
+
+
+# ---- the ankle's dorsiflexion stop (facts §1.3: 20 deg), a variant beyond the paper
+def test_the_dorsiflexion_stop_key_moves_only_the_lower_ankle_stop(tmp_path):
+    kw = _cfg(tmp_path, "ankle_dorsiflexion_stop_deg = 30.0\n").env_kwargs()
+    lim = kw["body"].limits
+    assert lim.ankle_lo == pytest.approx(math.radians(60.0))
+    assert dataclasses.replace(lim, ankle_lo=DEFAULT.limits.ankle_lo) == DEFAULT.limits
+    assert kw["body"].mtu == DEFAULT.mtu
+    # a human 3 m/s stance (24.6 deg peak dorsiflexion) stays inside a 30 deg stop
+    from experiments.beyond import human_audit
+    st = human_audit.stop_contact(kw["body"])
+    assert all(v["share"] == 0.0 for v in st.values())
+    with pytest.raises(Exception, match="ankle_dorsiflexion_stop_deg"):
+        _cfg(tmp_path, 'ankle_dorsiflexion_stop_deg = 30.0\nankle_reference = "ball_line"\n')
+
+
+def test_the_fused_kernel_runs_the_body_variants_from_their_own_numbers(tmp_path):
+    # the ankle reference and the stop change only the body, whose numbers the kernel's constants are built from
+    from envs import step
+    from envs.fused import host
+    from envs.fused import layout as L
+    for extra in ('ankle_reference = "ball_line"\n', "ankle_dorsiflexion_stop_deg = 30.0\n"):
+        kw = _cfg(tmp_path, 'backend = "fused"\n' + extra).env_kwargs()
+        ec = step.EnvConsts.build(**kw)
+        cf, _ = host.consts(ec)
+        assert cf[L.C_LIM_LO + 2] == pytest.approx(kw["body"].limits.ankle_lo, rel=1e-6)
+        assert np.allclose(cf[L.C_MTU_PREF:L.C_MTU_PREF + 27], np.float32(np.radians(kw["body"].mtu.phi_ref_deg)).reshape(-1),
+                           rtol=1e-6)

@@ -110,6 +110,9 @@ class Config(_Model):
     # position maps read (neuromech.reflex.swing_lengths: "muscle" lengths, NT-lib; "joint" angles, OR/MA)
     ankle_reference: Literal["sole", "ball_line"] = "sole"
     swing_leg_angle: Literal["muscle", "joint"] = "muscle"
+    # deg of dorsiflexion past 90 deg at which the ankle's lower stop engages (facts §1.3, G06 and S14: 20, phi_a <
+    # 70 deg; a human 3 m/s stance dorsiflexes 24.6 +- 3.6 deg); a variant beyond the paper, docs/human_gait.md
+    ankle_dorsiflexion_stop_deg: float = Field(20.0, ge=10.0, le=45.0)
 
     def plant_step_warning(self) -> str | None:
         """A warning when the plant step dt / substeps or its muscle substeps are coarser than the converged
@@ -192,6 +195,8 @@ class Config(_Model):
             labels = [s.label for s in self.schedule]
             if len(set(labels)) != len(labels):
                 raise ValueError(f"schedule labels must be distinct, got {labels}")
+        if self.ankle_dorsiflexion_stop_deg != 20.0 and self.ankle_reference != "sole":
+            raise ValueError("ankle_dorsiflexion_stop_deg is measured from the sole: it needs ankle_reference = 'sole'")
         if (self.search == "dc") != (self.dc is not None):
             raise ValueError("[dc] (search, init) is required for a dc search and only allowed there")
         if self.search == "dc" and self.init.K is None:
@@ -256,6 +261,12 @@ class Config(_Model):
         if self.ankle_reference != "sole":  # the default plant's keywords stay as they were
             from neuromech.body import DEFAULT, with_ankle_reference
             kw["body"] = with_ankle_reference(DEFAULT, self.ankle_reference)
+        if self.ankle_dorsiflexion_stop_deg != 20.0:
+            import dataclasses
+            from neuromech.body import DEFAULT
+            b = kw.get("body", DEFAULT)
+            kw["body"] = dataclasses.replace(b, limits=dataclasses.replace(
+                b.limits, ankle_lo=math.radians(90.0 - self.ankle_dorsiflexion_stop_deg)))
         if self.swing_leg_angle != "muscle":
             kw["swing_alpha"] = self.swing_leg_angle
         return kw
