@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from experiments.configs import config as config_mod  # noqa: E402
 from experiments.store import provenance, results  # noqa: E402
+from optim import checkpoint  # noqa: E402
 
 # key -> (commit that added it, the value a result made before it ran with, why)
 KEY_HISTORY = {
@@ -47,6 +48,7 @@ KEY_HISTORY = {
     "speed_weight": ("b8dd806", 0.0, "no speed-hold term before the key"),
     "ankle_reference": ("b8dd806", "sole", "phi_a to the sole, as the plant always measured it"),
     "swing_leg_angle": ("b8dd806", "muscle", "the swing maps read the muscle lengths (NT-lib), as always"),
+    "ankle_dorsiflexion_stop_deg": ("cde6c1f", 20.0, "the facts' ankle stop, phi_a < 70 deg, as always"),
 }
 
 # the folder moves of 099b3f0 (results/<old> -> new); removed folders stay named as they were (commit 85ad9b1)
@@ -185,7 +187,7 @@ def main(check: bool = False) -> int:
         if notes and cpath.read_text() != text:
             changed.append(str(cpath.relative_to(ROOT)))
             if not check:
-                cpath.write_text(text)
+                checkpoint.write_atomic(cpath, text)
     for folder in RECONSTRUCTED:
         res = ROOT / folder
         cpath = res / results.CONFIG_FILE
@@ -210,7 +212,7 @@ def main(check: bool = False) -> int:
             if not p.is_file() or p.read_text() != text:
                 changed.append(str(p.relative_to(ROOT)))
                 if not check:
-                    p.write_text(text)
+                    checkpoint.write_atomic(p, text)
     for c in changed:
         print(("would change " if check else "wrote ") + c)
     return 1 if check and changed else 0
