@@ -40,6 +40,38 @@ def test_the_paper_budget_is_the_papers_population_and_generations():
     assert pipe.budget("paper")["early_stop"] is True
 
 
+def test_the_cpu_budget_searches_on_the_fused_kernel_where_the_plant_allows_and_the_jax_step_is_one_key_away():
+    pipe = spec.load()
+    assert pipe.budget("cpu")["step"] == "fused" and "step" not in pipe.budget("paper")
+    for st in pipe.stages:
+        if st.kind != "run":
+            continue
+        own = config.load(st.config).model_dump(mode="json")
+        cfg = config.validate(tomllib.loads(stages.stage_config_text(pipe, st, "cpu", {})), st.name)
+        allowed = config.fused_refusal(own) is None
+        assert cfg.backend == ("fused" if allowed else own["backend"]), st.name
+        # the same plant otherwise: only the implementation of the step moved
+        assert (cfg.dt, cfg.substeps, cfg.muscle_substeps) == (own["dt"], own["substeps"], own["muscle_substeps"])
+        paper = config.validate(tomllib.loads(stages.stage_config_text(pipe, st, "paper", {})), st.name)
+        assert paper.backend == own["backend"], st.name
+    # the cpu budget's K starts from the constructed K (the least-squares fit falls at pop 16), the paper's from the fit
+    inputs = {"w_sweep": ROOT / "results" / "paper" / "w_sweep"}
+    k_cpu, k_paper = (config.validate(tomllib.loads(stages.stage_config_text(pipe, pipe.stage("K"), b, inputs)), "K")
+                      for b in ("cpu", "paper"))
+    assert k_cpu.init.K.endswith("experiments/seeds/K_mix.json") and k_cpu.init.w_sweep is None
+    assert k_paper.init.w_sweep == stages.rel(inputs["w_sweep"]) and k_paper.init.K is None
+    k = config.load("K_search").model_dump(mode="json")
+    assert config.on_step(k, "fused")["backend"] == "fused" and config.on_step(config.on_step(k, "fused"), "jax") == k
+    assert config.fused_refusal({**k, "substeps": 4}) and config.fused_refusal({**k, "backend": "mjx"})
+    assert config.fused_refusal({**k, "robust": {"sensor_noise": 0.01}}) == "sensor noise (its draws are JAX's PRNG)"
+    assert config.on_step({**k, "backend": "mjx"}, "fused")["backend"] == "mjx"
+    assert config.on_step({**k, "swing_leg_angle": "joint"}, "fused")["backend"] == "planar"
+    bad = tomllib.loads(spec.PIPELINE_FILE.read_text())
+    bad["budget"]["cpu"]["step"] = "warp"
+    with pytest.raises(spec.PipelineError, match="budget.cpu.step"):
+        spec.parse(bad, "test")
+
+
 def test_the_smoke_budget_gives_every_run_stage_a_short_valid_config_reading_the_stage_before(tmp_path):
     pipe = spec.load()
     for st in pipe.stages:
@@ -142,3 +174,8 @@ def test_a_speed_counts_only_where_it_holds_on_the_unseen_courses_and_under_ever
     (tmp_path / "robustness_isa.json").write_text(json.dumps({"rows": isa.isa_rows(reports)}))
     # 3.0 m/s is 7 of 10 under AVX and 3.6 m/s 3 of 10 in the main run: only 2.4 m/s counts
     assert rows.counted(tmp_path, False, 0.8, ["SSE4_2", "AVX"]).startswith("1 of 3 speeds")
+    assert "JAX step, and so under SSE4_2, AVX" in rows.counted(tmp_path, False, 0.8, ["SSE4_2", "AVX"])
+    # the main run on the fused kernel, the ISA runs on the JAX step: the count says both
+    (tmp_path / "robustness.json").write_text(json.dumps({"conditions": [{**cond((10, 9, 3)), "step": "fused"}]}))
+    (tmp_path / "robustness_isa.json").write_text(json.dumps({"step": "jax", "rows": isa.isa_rows(reports)}))
+    assert "fused kernel, and so on the JAX step under SSE4_2, AVX" in rows.counted(tmp_path, False, 0.8, ["SSE4_2", "AVX"])

@@ -85,6 +85,20 @@ def test_halving_dt_doubles_n_steps():
         trials.default_conditions(names=["icy"])
 
 
+def test_robustness_runs_on_the_fused_kernel_where_it_implements_the_plant_and_says_so():
+    # the kernel runs the planar skeleton with one plant step per dt and no sensor noise: dt / 2 is its plant
+    # too, the noisy courses are not (their draws are JAX's PRNG), nor MJX or substeps > 1
+    conds = trials.default_conditions(backend="planar", step="fused")
+    assert {c.name: c.step for c in conds} == {"unseen_rough": "fused", "unseen_rough_3cm": "fused", "flat": "fused",
+                                                "half_dt": "fused", "half_dt_rough": "fused", "noisy_rough": "jax"}
+    assert [c.as_dict()["step"] for c in conds][-1] == "jax" and conds[0].as_dict()["backend"] == "fused"
+    assert {c.step for c in trials.default_conditions(backend="planar", step="fused", substeps=4)} == {"jax"}
+    assert {c.backend for c in trials.default_conditions(backend="mjx", step="fused")} == {"mjx"}
+    # the JAX step one flag away, also for a result found on the fused kernel
+    assert {c.backend for c in trials.default_conditions(backend="fused", step="jax")} == {"planar"}
+    assert {c.backend for c in trials.default_conditions(backend="planar")} == {"planar"}  # step None: as given
+
+
 def test_summary_counts_running_fractions_and_speed_errors():
     S, R, F = costs.STEADY, costs.SUCCESS, costs.FALL
     rows = trials.summarise([3.0, 3.9], branch=[[S, R, F, S], [F, F, F, F]],

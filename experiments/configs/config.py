@@ -419,6 +419,43 @@ def override(cfg: Config, **updates) -> Config:
     return validate({**cfg.model_dump(), **upd}, "command line")
 
 
+# the implementations of the closed-loop step (docs/model.md, "Implementations"): "jax", the definition of the
+# plant, and "fused", the same plant as one numba kernel per member (envs/fused) for the planar skeleton with
+# one plant step per dt and no sensor noise (what envs.fused.host.check refuses, read off a config)
+STEPS = ("jax", "fused")
+
+
+def fused_refusal(data: dict) -> str | None:
+    """Why the fused kernel cannot run the plant of the config dict `data` (None: it can)."""
+    backend = data.get("backend", "mjx")
+    if backend not in ("planar", "fused"):
+        return f"backend {backend!r} (the fused kernel implements the planar skeleton)"
+    if int(data.get("substeps", 1)) != 1:
+        return f"substeps = {data['substeps']} (the fused kernel takes one plant step per dt)"
+    robust = data.get("robust") or {}
+    if float(robust.get("sensor_noise", 0.0) or 0.0) > 0:
+        return "sensor noise (its draws are JAX's PRNG)"
+    if data.get("swing_leg_angle", "muscle") != "muscle":
+        return f"swing_leg_angle = {data['swing_leg_angle']!r} (the kernel's swing modules read the muscle lengths)"
+    return None
+
+
+def on_step(data: dict, step: str) -> dict:
+    """The config dict `data` on the implementation `step`: "fused" sets backend = "fused" where the kernel runs
+    the plant (`fused_refusal`) and leaves it as it is elsewhere; "jax" turns a fused backend back into the
+    planar skeleton of the JAX step. The plant is the same either way (tests/test_fused.py)."""
+    if step not in STEPS:
+        raise ValueError(f"step {step!r} is not one of {', '.join(STEPS)}")
+    if step == "fused":
+        return {**data, "backend": "fused"} if fused_refusal(data) is None else dict(data)
+    return {**data, "backend": "planar"} if data.get("backend") == "fused" else dict(data)
+
+
+def step_of(data: dict) -> str:
+    """The implementation a config dict runs on: "fused" or "jax"."""
+    return "fused" if data.get("backend") == "fused" else "jax"
+
+
 def describe() -> list[tuple[str, str]]:
     """(name, description) of every packaged config (invalid ones say why)."""
     out = []

@@ -33,7 +33,8 @@ def shrink_time(cfg: dict, t_sim: float) -> dict:
 def apply_budget(cfg: dict, budget_name: str, budget: Mapping[str, Any], stage_sizes: Mapping[str, Any]) -> dict:
     """The config dict of a run stage under a budget. smoke: the budget's sizes for every stage; cpu and
     paper: the stage's own [stage.cpu] / [stage.paper] population and generations. An evaluation-only
-    config (generations 0) stays one."""
+    config (generations 0) stays one. A budget's `step` ("fused" or "jax") moves the stage onto that
+    implementation of the step where its plant allows (`experiments.configs.config.on_step`)."""
     out = dict(cfg)
     evaluation = int(cfg.get("generations", 0)) == 0
     sizes = budget if budget_name == "smoke" else stage_sizes
@@ -41,6 +42,9 @@ def apply_budget(cfg: dict, budget_name: str, budget: Mapping[str, Any], stage_s
         out["population"] = int(sizes["population"])
     if "generations" in sizes and not evaluation:
         out["generations"] = int(sizes["generations"])
+    if "step" in budget:  # the budget's implementation of the step, where the stage's plant allows it
+        from experiments.configs import config as config_mod
+        out = config_mod.on_step(out, str(budget["step"]))
     if budget_name != "smoke":
         return out
     out = shrink_time(out, float(budget["t_sim"]))

@@ -116,6 +116,56 @@ def plant_checked(out: Path, row: R.Row) -> R.Row:
                  R.worst(row.status, "partly"), row.counted)
 
 
+IMPL_TEXT = ("Which implementation of the closed-loop step each folder ran on, from its `provenance.json` "
+             "(docs/model.md, \"Implementations\"): `jax`, the JAX step that defines the plant, or `fused`, the same "
+             "plant as one numba kernel per member. The `cpu` budget runs its searches, speed map and robustness "
+             "runs on the fused kernel where the plant allows it (`step` in `experiments/paper/pipeline.toml`); "
+             "figures and the runs under each ISA run the JAX step. A result replayed on the other implementation "
+             "is a replay across implementations, as one across ISAs: its robustness runs say which they ran on.")
+
+
+def _unrecorded(folder: Path) -> tuple[str, ...]:
+    """(step, skeleton, dots, device, provenance) of a folder without provenance.json: a robustness report's
+    conditions record the backend they ran on; figures are recordings, which run the JAX step."""
+    conds = [c for n in ("robustness.json", "robustness_change.json") if (folder / n).is_file()
+             for c in json.loads((folder / n).read_text())["conditions"]]
+    if conds:
+        steps = sorted({c.get("step") or ("fused" if c.get("backend") == "fused" else "jax") for c in conds})
+        backends = sorted({"planar" if c.get("backend") == "fused" else str(c.get("backend")) for c in conds})
+        return "/".join(steps), "/".join(backends), "–", "–", "none; step from the report's conditions"
+    if folder.parent.name == "figures":
+        return "jax", "–", "–", "–", "none; recordings run the JAX step"
+    return "–", "–", "–", "–", "none"
+
+
+def implementations(out: Path, pipe: Pipeline) -> list[tuple[str, ...]]:
+    """(folder under out, step, skeleton, dots, device, provenance) of every stage folder and of the
+    figures' and robustness reports' sub-folders, from their provenance.json ("–" where there is none)."""
+    from experiments.store import provenance
+    folders = [out / st.name for st in pipe.stages if (out / st.name).is_dir()]
+    for tool in ("figures", "robustness"):
+        folders[folders.index(out / tool) + 1:folders.index(out / tool) + 1] = sorted(
+            p for p in (out / tool).iterdir() if p.is_dir()) if (out / tool) in folders else []
+    rows = []
+    for folder in folders:
+        f = folder / provenance.PROVENANCE_FILE
+        if folder in (out / "figures", out / "robustness"):
+            continue  # their sub-folders are the rows
+        if not f.is_file():
+            rows.append((folder.relative_to(out).as_posix(), *_unrecorded(folder)))
+            continue
+        prov = json.loads(f.read_text())
+        p = prov.get("plant", {})
+        d = p.get("device") or {}
+        dots = "TF32" if "TF32" in str(p.get("dot_precision")) else "float32"
+        dev = d.get("kind") or "?"
+        rec = "reconstructed" if prov.get("reconstructed") else "recorded"
+        backend = p.get("backend", "?")
+        rows.append((folder.relative_to(out).as_posix(), p.get("step", "jax"),
+                     "planar" if backend == "fused" else backend, dots, dev, rec))
+    return rows
+
+
 def _cell(s: str) -> str:
     return s.replace("|", "\\|").replace("\n", " ")
 
@@ -166,6 +216,9 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
         d = json.loads(sj.read_text()) if sj.is_file() else None
         at = "moved in" if d is None else d["budget"] + ("" if d["status"] == "done" else " (stopped, resumable)")
         lines.append(f"| {st.name} | `{shown_out}/{st.name}/` | {reads} | {at} |")
+    lines += ["", "## Implementations of the step", "", IMPL_TEXT, "",
+              "| folder | step | skeleton | dots | device | provenance |", "|---|---|---|---|---|---|"]
+    lines += [f"| `{shown_out}/{f}/` | {s} | {b} | {d} | {dev} | {rec} |" for f, s, b, d, dev, rec in implementations(out, pipe)]
     lines += ["", "## Superseded", "",
               f"The CPU ladder route, the results of the body before the contact correction and the K searches "
               f"that `results/paper/K` replaced (`K_search`, `K_search_f32`, `K_search_f32b`) left `results/`; "

@@ -80,9 +80,18 @@ def counted_speeds(rob: Path, min_fraction: float) -> list[float] | None:
     return [round(float(r["v_tgt"]), 2) for r in conds[0]["per_speed"] if r["n_on_speed"] / r["n_runs"] >= min_fraction]
 
 
+IMPL = {"jax": "JAX step", "fused": "fused kernel"}  # the implementations of the step (docs/model.md)
+
+
+def _impl(c: dict) -> str:
+    """The implementation a robustness condition ran on (reports before the key: the JAX step)."""
+    return IMPL[c.get("step") or ("fused" if c.get("backend") == "fused" else "jax")]
+
+
 def counted(rob: Path, change: bool, min_fraction: float, isas) -> str:
     """How many speeds (constant) or strategies (schedules) are on speed / in Eq. (3a) success in at least
-    `min_fraction` of the unseen ±2 cm runs, and each ISA's fraction over the same condition."""
+    `min_fraction` of the unseen ±2 cm runs, and each ISA's fraction over the same condition; each part
+    names the implementation of the step it ran on (the ISA runs: the JAX step)."""
     stem = "robustness_change" if change else "robustness"
     f = rob / f"{stem}.json"
     if not f.is_file():
@@ -99,22 +108,27 @@ def counted(rob: Path, change: bool, min_fraction: float, isas) -> str:
         what = "speeds"
     ok = [n for n, fr in items if fr >= min_fraction]
     per_item = max((r["n_runs"] for r in (c.get("per_schedule") or c.get("per_speed"))), default=0)
-    text = f"{len(ok)} of {len(items)} {what} (≥ {min_fraction:.0%} of {per_item} unseen courses each)"
+    impl = _impl(c)
+    text = f"{len(ok)} of {len(items)} {what} (≥ {min_fraction:.0%} of {per_item} unseen courses each, {impl})"
     fi = rob / f"{stem}_isa.json"
     if not fi.is_file():
         return text + "; ISAs not run"
-    rows = [r for r in _json(fi)["rows"] if r["condition"] == "unseen_rough"]
+    isa_json = _json(fi)
+    isa_impl = IMPL[isa_json.get("step", "jax")]  # reports before the key ran the JAX step
+    rows = [r for r in isa_json["rows"] if r["condition"] == "unseen_rough"]
     per = {r["isa"]: r for r in rows}
     if rows and all("items" in r for r in rows):  # per speed / strategy under each ISA (runs since 2026-12-22)
         fine = set(ok)
         for r in rows:
             fine &= {x["item"] for x in r["items"] if x["n_on"] / x["n_runs"] >= min_fraction}
-        return (f"{len(fine)} of {len(items)} {what} (≥ {min_fraction:.0%} of {per_item} unseen courses each, "
-                f"and so under {', '.join(per)})")
+        also = f"and so on the {isa_impl} under {', '.join(per)}" if isa_impl != impl else \
+            f"and so under {', '.join(per)}"
+        return f"{len(fine)} of {len(items)} {what} (≥ {min_fraction:.0%} of {per_item} unseen courses each, {impl}, {also})"
     missing = [i for i in isas if i not in per]
     fr = " / ".join(f"{100 * per[i]['frac_on_speed']:.0f}" for i in isas if i in per)
     all_ok = not missing and all(per[i]["frac_on_speed"] >= min_fraction for i in isas)
-    return (text + f"; {'/'.join(i for i in isas if i in per)}: {fr} % " + ("(each ≥ the bound)" if all_ok else
+    on = f" on the {isa_impl}" if isa_impl != impl else ""
+    return (text + f"; {'/'.join(i for i in isas if i in per)}{on}: {fr} % " + ("(each ≥ the bound)" if all_ok else
             "(not each ≥ the bound)") + (f"; {', '.join(missing)} not run" if missing else ""))
 
 

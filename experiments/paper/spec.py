@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 PIPELINE_FILE = Path(__file__).resolve().parent / "pipeline.toml"
+REPO = Path(__file__).resolve().parents[2]
 BUDGETS = ("smoke", "cpu", "paper")
 KINDS = ("run", "speedmap", "figures", "robustness")
 RUN_KEYS = ("population", "generations", "max_minutes")
@@ -72,6 +73,8 @@ def parse(data: dict, src: str) -> Pipeline:
     budgets = data.get("budget", {})
     for b in BUDGETS:
         _need(b in budgets, src, f"budget.{b}", "missing")
+        _need(budgets.get(b, {}).get("step", "jax") in ("jax", "fused"), src, f"budget.{b}.step",
+              "the implementation of the step: jax or fused")
     es = data.get("early_stop", {})
     for k in ("chunk", "patience", "min_delta"):
         _need(isinstance(es.get(k), (int, float)) and es[k] > 0, src, f"early_stop.{k}", "a number > 0")
@@ -98,8 +101,12 @@ def parse(data: dict, src: str) -> Pipeline:
         for b in ("cpu", "paper"):
             t = s.get(b, {})
             for k, v in t.items():
+                if k == "start":  # the config's [init] at this budget, in place of the inputs' (a seed file)
+                    _need(isinstance(v, dict) and all(isinstance(x, str) and (REPO / x).is_file() for x in v.values()),
+                          src, f"{key}.{b}.start", "a table of [init] keys to files in the repository")
+                    continue
                 _need(k in RUN_KEYS and isinstance(v, (int, float)) and v > 0, src, f"{key}.{b}.{k}",
-                      f"one of {', '.join(RUN_KEYS)}, a number > 0")
+                      f"one of {', '.join(RUN_KEYS)} (a number > 0), or start")
             bud[b] = dict(t)
         stages.append(Stage(name=name, item=str(s.get("item", "")), kind=s["kind"], config=s.get("config"),
                             inputs=dict(inputs), budgets=bud))

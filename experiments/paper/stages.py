@@ -91,8 +91,11 @@ def stage_config_text(pipe: Pipeline, stage: Stage, budget_name: str, inputs: Ma
     """The TOML that `neuromech run` reads for this stage: the packaged config, the budget, the inputs."""
     from experiments.configs import config as config_mod
     cfg = config_mod.load(stage.config).model_dump(mode="json")
-    cfg = budget_mod.apply_budget(cfg, budget_name, pipe.budget(budget_name), stage.budgets.get(budget_name, {}))
-    if inputs:
+    sizes = stage.budgets.get(budget_name, {})
+    cfg = budget_mod.apply_budget(cfg, budget_name, pipe.budget(budget_name), sizes)
+    if "start" in sizes:  # this budget's own start (a seed file in the repository) instead of the inputs'
+        cfg = budget_mod.with_inputs(cfg, dict(sizes["start"]))
+    elif inputs:
         cfg = budget_mod.with_inputs(cfg, {k: rel(p) for k, p in inputs.items()})
     elif "first_init" in pipe.budget(budget_name):  # the first stage's start under this budget
         cfg = budget_mod.with_inputs(cfg, dict(pipe.budget(budget_name)["first_init"]))
@@ -181,11 +184,14 @@ def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_
 
 
 # ---------------------------------------------------------------- tool stages (the CLI commands)
-def _provenance(dest: Path, upstream: Path, wall_s: float) -> None:
+def _provenance(dest: Path, upstream: Path, wall_s: float, step: str) -> None:
     """provenance.json of a tool stage's output (a speed map, figures, robustness reports): the plant of the
-    result it simulated (its stored config, on this host now) and what the tool cost."""
+    result it simulated (its stored config, on this host now, on the implementation `step` the tool ran
+    where the plant allows it) and what the tool cost."""
+    from experiments.configs import config as config_mod
     from experiments.store import provenance, results
     cfg = results.read_config(upstream)
+    cfg = config_mod.validate(config_mod.on_step(cfg.model_dump(mode="json"), step), f"{rel(upstream)} on {step}")
     prov = provenance.record(dest, cfg, generations=0, wall_s=wall_s, process_s=wall_s, first_generation=0)
     prov["notes"] = f"{dest.name}: a tool stage of experiments/paper/pipeline.toml on {rel(upstream)}"
     checkpoint.write_atomic(dest / provenance.PROVENANCE_FILE, provenance.text(prov))
@@ -209,13 +215,19 @@ def _t_args(bud: Mapping[str, Any]) -> list[str]:
     return ["--t-sim", f"{float(bud['t_sim']):g}", "--settle", f"{float(bud.get('settle', 0.0)):g}"]
 
 
+def _step(bud: Mapping[str, Any]) -> str:
+    """The budget's implementation of the step (`step`, default the JAX step)."""
+    return str(bud.get("step", "jax"))
+
+
 def run_speedmap(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
     bud = pipe.budget(budget_name)
     t0 = time.perf_counter()
     code = _cli(["speedmap", str(inputs["result"]), "--out", str(out / stage.name), "--targets",
-                 str(bud["speedmap_targets"]), "--max-evals", str(bud["speedmap_evals"]), *_t_args(bud)])
-    _provenance(out / stage.name, inputs["result"], time.perf_counter() - t0)
-    return {"converged": code == 0}
+                 str(bud["speedmap_targets"]), "--max-evals", str(bud["speedmap_evals"]), "--step", _step(bud),
+                 *_t_args(bud)])
+    _provenance(out / stage.name, inputs["result"], time.perf_counter() - t0, _step(bud))
+    return {"converged": code == 0, "step": _step(bud)}
 
 
 def run_figures(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
@@ -225,7 +237,7 @@ def run_figures(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, input
     for name, figs in bud["figures"].items():
         t0 = time.perf_counter()
         files = plots.plot_result(inputs[name], figs, t_sim=bud.get("t_sim"), out_dir=out / stage.name / name)
-        _provenance(out / stage.name / name, inputs[name], time.perf_counter() - t0)
+        _provenance(out / stage.name / name, inputs[name], time.perf_counter() - t0, "jax")  # recordings: JAX
         made[name] = sorted(f"fig{n}" for n in files)
     return {"figures": made}
 
@@ -238,7 +250,8 @@ def _kind(result: Path) -> tuple[str, bool]:
 
 def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
     """Each upstream result on unseen courses (constant speeds; a K also through its speed map; speed
-    changes on their own schedules), then the same under each CPU ISA of the budget."""
+    changes on their own schedules) on the budget's implementation of the step, then the same under each
+    CPU ISA of the budget (on the JAX step: the ISA is XLA:CPU's)."""
     bud = pipe.budget(budget_name)
     seeds, conds, isas = str(bud["robustness_seeds"]), ",".join(bud["robustness_conditions"]), list(bud["isas"])
     smap = inputs["speedmap"] / "speedmap.json" if "speedmap" in inputs else None  # a converged map only
@@ -252,18 +265,19 @@ def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, in
         if search == "w" or (search == "K" and not _is_eval(res)):
             extra = ["--speedmap", str(smap)] if search == "K" and smap is not None and smap.is_file() else []
             jobs.append(["robustness", str(res), "--out", str(dest), "--seeds", seeds, "--conditions", conds,
-                         *_t_args(bud), *extra])
+                         "--step", _step(bud), *_t_args(bud), *extra])
         if change:
             jobs.append(["robustness", str(res), "--change", "--out", str(dest), "--seeds", seeds,
-                         "--conditions", conds])
+                         "--conditions", conds, "--step", _step(bud)])
         t0 = time.perf_counter()
         for argv in jobs:
             _cli(argv)
             if isas:
                 _cli([*argv, "--isas", ",".join(isas)])
-        _provenance(dest, res, time.perf_counter() - t0)
+        _provenance(dest, res, time.perf_counter() - t0, _step(bud))
         ran[name] = len(jobs)
-    return {"robustness": ran, "isas": isas, "seeds": seeds, "conditions": list(bud["robustness_conditions"])}
+    return {"robustness": ran, "isas": isas, "seeds": seeds, "conditions": list(bud["robustness_conditions"]),
+            "step": _step(bud), "isa_step": "jax"}
 
 
 def _is_eval(res: Path) -> bool:
@@ -281,6 +295,8 @@ def run_stage(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, resume:
     t0 = time.perf_counter()
     if stage.kind == "run":
         status, extra = run_stage_search(pipe, stage, budget_name, out, inputs, resume, log, max_minutes)
+        if "start" in stage.budgets.get(budget_name, {}):  # where it started instead of the inputs
+            extra = {**extra, "start": dict(stage.budgets[budget_name]["start"])}
     else:
         (out / stage.name).mkdir(parents=True, exist_ok=True)
         status, extra = "done", TOOLS[stage.kind](pipe, stage, budget_name, out, inputs)

@@ -43,6 +43,8 @@ def condition_config(cfg, cond: trials.Condition):
     d["robust"] = {"seeds": list(cond.seeds) if many else [0], "roughness": cond.rough_amp if rough else 0.0,
                    "sensor_noise": cond.sensor_noise, "switch_jitter_s": cond.switch_jitter_s}
     d["dt"] = cond.dt
+    if cond.backend is not None:  # the condition's implementation of the step (Condition.on_step)
+        d["backend"] = cond.backend
     return config_mod.validate(d, f"{cfg.name}: robustness condition {cond.name}")
 
 
@@ -113,9 +115,11 @@ def evaluate_condition(res_dir: Path, cfg, cond: trials.Condition, evaluate=None
 
 def run_change(result: str | Path, *, seeds: Sequence[int] = trials.DEFAULT_SEEDS,
                condition_names: Sequence[str] = CHANGE_CONDITIONS, out: str | Path | None = None,
-               log: Callable[[str], None] | None = None, evaluate=None) -> tuple[dict, list[Path]]:
+               log: Callable[[str], None] | None = None, evaluate=None,
+               step: str | None = None) -> tuple[dict, list[Path]]:
     """Evaluate every search of a speed-change `result` under the conditions; write
-    robustness_change.json / .md into `out` (default the result folder). Returns (report, files)."""
+    robustness_change.json / .md into `out` (default the result folder). step: the implementation of the
+    step, as `experiments.robustness.trials.run_result`. Returns (report, files)."""
     from experiments.store import results
     from optim import checkpoint
     res_dir = results.result_dir(result)
@@ -124,7 +128,8 @@ def run_change(result: str | Path, *, seeds: Sequence[int] = trials.DEFAULT_SEED
         raise ValueError(f"{res_dir}: --change needs a K, dc or push result with schedules (this is a "
                          f"{cfg.search} result); use neuromech robustness without --change")
     conds = trials.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds, cfg.terrain.rough_start,
-                                          condition_names, getattr(cfg, "backend", None), cfg.start_speed)
+                                          condition_names, getattr(cfg, "backend", None), cfg.start_speed,
+                                          step, cfg.substeps)
     clash = used_seeds(cfg) & set(int(s) for s in seeds)
     if clash and any(c.terrain == "rough" for c in conds):
         raise ValueError(f"seeds {sorted(clash)} were used by the search of {res_dir} (its config's terrain.seeds "

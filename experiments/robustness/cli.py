@@ -19,6 +19,12 @@ from pathlib import Path
 from experiments.robustness.report import CONDITIONS, SETTLE, T_SIM, markdown, speed_change_rows, speed_change_table
 
 
+STEPS = ("fused", "jax")  # as experiments.configs.config.STEPS, without importing it for --help
+STEP_HELP = ("the implementation of the step: fused (default: the numba kernel, the same plant and faster on a CPU, "
+             "where the result's plant allows it: planar skeleton, one plant step per dt, no sensor noise; the JAX "
+             "step elsewhere) or jax (the definition; docs/model.md, Implementations)")
+
+
 def _floats(s: str) -> list[float]:
     """Speeds (m/s), '2.4,3.0' or '2.4:3.9:0.1' (start:stop:step, inclusive); an argparse type, so a bad
     value is reported as `argument --speeds: ...`."""
@@ -88,6 +94,12 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def _on_step(cfg, step: str):
+    """A stored config on the implementation `step` where its plant allows it (`experiments.configs.config.on_step`)."""
+    from experiments.configs import config as config_mod
+    return config_mod.validate(config_mod.on_step(cfg.model_dump(mode="json"), step), f"{cfg.name} on {step}")
+
+
 def cmd_robustness(args) -> int:
     if args.conditions is None:
         from experiments.robustness.trials import CHANGE_ONLY
@@ -104,10 +116,11 @@ def cmd_robustness(args) -> int:
     names = [c.strip() for c in args.conditions.split(",")]
     from experiments.store import provenance, results
     res = results.result_dir(args.result)  # the plant it re-simulates on, and whether it is the result's own
-    _say(provenance.statement(res, results.read_config(res), "robustness runs"))
+    _say(provenance.statement(res, _on_step(results.read_config(res), args.step), "robustness runs"))
     if args.change:
         from experiments.robustness import change as rc
-        report, files = rc.run_change(args.result, seeds=args.seeds, condition_names=names, out=args.out, log=_say)
+        report, files = rc.run_change(args.result, seeds=args.seeds, condition_names=names, out=args.out, log=_say,
+                                      step=args.step)
         print(rc.markdown(report))
         _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
         return 0
@@ -116,13 +129,14 @@ def cmd_robustness(args) -> int:
     report, files = run_result(args.result, speeds=args.speeds, seeds=args.seeds, t_sim=args.t_sim,
                                settle=args.settle,
                                condition_names=names, speedmap=sm,
-                               dc=args.dc, use_dc=not args.no_dc, out=args.out, log=_say)
+                               dc=args.dc, use_dc=not args.no_dc, out=args.out, log=_say, step=args.step)
     print(markdown(report))
     _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
     return 0
 
 
 def cmd_speedmap(args) -> int:
+    from experiments.configs import config as config_mod
     from experiments.runs import policies
     from optim import checkpoint
     from optim import speedmap as sm
@@ -139,11 +153,16 @@ def cmd_speedmap(args) -> int:
     if args.terrain == "result":  # the course the result was searched on (first seed)
         c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
         terrain, seeds = c.terrain.kind, tuple(c.terrain.seeds[:1])
+    from experiments.store import provenance, results
+    _say(provenance.statement(res, _on_step(results.read_config(res), args.step), "speedmap runs"))
     ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, terrain=terrain,
-                                          seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=_say)
+                                          seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=_say,
+                                          step=args.step)
     f0 = sm.load(args.f0) if args.f0 else None
     cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, f0=f0, log=_say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol, "terrain": terrain, "seeds": list(seeds),
+            "step": config_mod.step_of(config_mod.on_step({"backend": fp.cfg.backend, "substeps": fp.cfg.substeps},
+                                                          args.step)),
             "accept": args.accept, "f0": args.f0,
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
     # only a converged map becomes RESULT/speedmap.json, which robustness picks up by default
@@ -188,8 +207,9 @@ def add_commands(sub) -> None:
                    help="a K, dc or push result on its own speed-change schedules instead of constant speeds "
                         "(writes robustness_change.json/.md; --speeds, --t-sim, --settle, --speedmap, --dc do not apply)")
     r.add_argument("--isas", type=lambda t: [x.strip() for x in t.split(",") if x.strip()],
-                   help="run the conditions once per XLA:CPU ISA in child processes, e.g. SSE4_2,AVX,AVX2 "
-                        "(writes robustness_isa.json/.md)")
+                   help="run the conditions once per XLA:CPU ISA in child processes, e.g. SSE4_2,AVX,AVX2, on the "
+                        "JAX step (the ISA is XLA's; writes robustness_isa.json/.md)")
+    r.add_argument("--step", choices=STEPS, default="fused", help=STEP_HELP)
     r.set_defaults(func=cmd_robustness)
     s = sub.add_parser("speedmap", help="fit the monotone speed map f of w = K [1, f(v_tgt)] (docs/beyond.md)")
     s.add_argument("result", help="a K or dc result folder")
@@ -211,6 +231,7 @@ def add_commands(sub) -> None:
     s.add_argument("--refine-population", type=_at_least(4), default=16)
     s.add_argument("--hold-speeds", type=_floats, help="constant-speed schedules the refinement also scores (default 2.4:3.9:0.3)")
     s.add_argument("--out", help="output folder (default: the result folder)")
+    s.add_argument("--step", choices=STEPS, default="fused", help=STEP_HELP)
     s.set_defaults(func=cmd_speedmap)
     a = sub.add_parser("accel", help="Table I average accelerations of K / dc / push results (no simulation)")
     a.add_argument("results", nargs="+", help="result folders")

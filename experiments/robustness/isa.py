@@ -22,6 +22,9 @@ def _say(msg: str) -> None:
 
 
 ISAS = ("SSE4_2", "AVX", "AVX2")
+# the ISA is XLA:CPU's: the runs per ISA are of the JAX step (the fused kernel is compiled by numba for the
+# host CPU whatever XLA_FLAGS say); a result found on the fused kernel is so replayed across implementations too
+STEP = "jax"
 
 
 def isa_rows(reports: dict[str, dict]) -> list[dict]:
@@ -40,7 +43,7 @@ def _items(c: dict) -> list[dict]:
 
 
 def isa_markdown(rows: Sequence[dict], on: str = "on speed") -> str:
-    lines = [f"| XLA:CPU ISA | condition | running | {on} |", "|---|---|---|---|"]
+    lines = ["The JAX step under each XLA:CPU ISA.", "", f"| XLA:CPU ISA | condition | running | {on} |", "|---|---|---|---|"]
     lines += [f"| {r['isa']} | {r['label']} | {100 * r['frac_running']:.0f} % | {100 * r['frac_on_speed']:.0f} % |"
               for r in rows]
     return "\n".join(lines)
@@ -56,7 +59,7 @@ def run_isas(args, isas: Sequence[str], out: Path) -> list[Path]:
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [sys.executable, "-m", "experiments.cli", "robustness", str(args.result), "--out", tmp,
                    "--conditions", args.conditions, "--t-sim", str(args.t_sim), "--settle", str(args.settle),
-                   "--seeds", ",".join(map(str, args.seeds))]
+                   "--seeds", ",".join(map(str, args.seeds)), "--step", STEP]
             if args.speeds:
                 cmd += ["--speeds", ",".join(map(str, args.speeds))]
             for flag, val in (("--speedmap", args.speedmap), ("--dc", args.dc)):
@@ -71,7 +74,7 @@ def run_isas(args, isas: Sequence[str], out: Path) -> list[Path]:
             subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
             reports[isa] = json.loads((Path(tmp) / f"{stem}.json").read_text())
     rows = isa_rows(reports)
-    checkpoint.write_json(out / f"{stem}_isa.json", {"isas": list(isas), "rows": rows})
+    checkpoint.write_json(out / f"{stem}_isa.json", {"isas": list(isas), "step": STEP, "rows": rows})
     on = "Eq. (3a) success" if getattr(args, "change", False) else "on speed"
     checkpoint.write_atomic(out / f"{stem}_isa.md", isa_markdown(rows, on) + "\n")
     print(isa_markdown(rows, on))

@@ -70,15 +70,32 @@ class Condition:
         """The same condition with dt halved (n_steps doubled)."""
         return dataclasses.replace(self, name=name, label=f"{self.label}, dt/2 = {self.dt / 2:g} s", dt=self.dt / 2)
 
+    @property
+    def step(self) -> str:
+        """The implementation of the step this condition runs on: "fused" or "jax"."""
+        return "fused" if self.backend == "fused" else "jax"
+
+    def on_step(self, step: str, substeps: int = 1) -> "Condition":
+        """This condition on the implementation `step` where the fused kernel runs its plant (planar, one
+        plant step per dt, no sensor noise: `experiments.configs.config.on_step`), else as it is."""
+        from experiments.configs import config as config_mod
+        d = config_mod.on_step({"backend": self.backend or "mjx", "substeps": substeps,
+                                "robust": {"sensor_noise": self.sensor_noise}}, step)
+        return self if d["backend"] == (self.backend or "mjx") else dataclasses.replace(self, backend=d["backend"])
+
     def as_dict(self) -> dict:
-        return {**dataclasses.asdict(self), "seeds": list(self.seeds), "n_steps": self.n_steps, "n_runs": self.n_runs}
+        return {**dataclasses.asdict(self), "seeds": list(self.seeds), "n_steps": self.n_steps, "n_runs": self.n_runs,
+                "step": self.step}
 
 
 def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = SETTLE,
                        seeds: Sequence[int] = DEFAULT_SEEDS, rough_start: float = 10.0,
                        names: Sequence[str] = CONDITIONS, backend: str | None = None,
-                       start_speed: float | str | None = None) -> tuple[Condition, ...]:
-    """unseen_rough (rough courses of `seeds`), flat, half_dt (flat at dt / 2); in `names` order."""
+                       start_speed: float | str | None = None, step: str | None = None,
+                       substeps: int = 1) -> tuple[Condition, ...]:
+    """unseen_rough (rough courses of `seeds`), flat, half_dt (flat at dt / 2); in `names` order. step:
+    "fused" runs each condition whose plant the kernel implements on it, "jax" on the JAX step (None:
+    `backend` as given)."""
     s = tuple(int(x) for x in seeds)
     flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start, backend, start_speed)
     lo, hi = (min(s), max(s)) if s else (0, 0)
@@ -96,7 +113,8 @@ def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = S
     bad = [n for n in names if n not in allc]
     if bad:
         raise ValueError(f"unknown conditions {bad}; allowed: {', '.join(CONDITIONS + CHANGE_ONLY)}")
-    return tuple(allc[n] for n in names)
+    out = tuple(allc[n] for n in names)
+    return out if step is None else tuple(c.on_step(step, substeps) for c in out)
 
 
 # ---------------------------------------------------------------- summaries (pure)
@@ -169,9 +187,11 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
                seeds: Sequence[int] = DEFAULT_SEEDS, t_sim: float = T_SIM, settle: float = SETTLE,
                condition_names: Sequence[str] = CONDITIONS, speedmap: str | Path | None | bool = None,
                dc: str | Path | None = None, use_dc: bool = True, rollouts: Callable = env_rollouts,
-               out: str | Path | None = None, log: Callable[[str], None] | None = None) -> tuple[dict, list[Path]]:
+               out: str | Path | None = None, log: Callable[[str], None] | None = None,
+               step: str | None = None) -> tuple[dict, list[Path]]:
     """Evaluate the final policy of `result` under the conditions; write robustness.json and .md
-    (into `out`, default the result folder). Returns (report, files)."""
+    (into `out`, default the result folder). step: "fused" or "jax", the implementation of the step
+    (None: the result's own backend); each condition records the one it ran on. Returns (report, files)."""
     from experiments.runs import policies
     from optim import checkpoint, costs
 
@@ -179,7 +199,7 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
     cfg = fp.cfg
     if conditions is None:
         conditions = default_conditions(cfg.dt, t_sim, settle, seeds, cfg.terrain.rough_start, condition_names,
-                                        getattr(cfg, "backend", None), cfg.start_speed)
+                                        getattr(cfg, "backend", None), cfg.start_speed, step, cfg.substeps)
     used = set(cfg.terrain.seeds) if cfg.terrain.kind == "rough" else set()
     for c in conditions:
         if c.switch_jitter_s > 0:

@@ -66,8 +66,7 @@ def load_policy(result: str | Path, speedmap: str | Path | None | bool = None, d
     cannot be a final policy (a missing file, a speed map on a w result).
     """
 
-    res = Path(result)
-    res = res.parent if res.is_file() else res
+    res = results.result_dir(result)
     cfg = results.read_config(res)
     space, names = runner.w_table()
     dc_si = np.zeros(5, np.float32)
@@ -146,12 +145,15 @@ def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim
 
 def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_TARGETS, *, t_sim: float = 10.0,
                         settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
-                        use_dc: bool = False, accept: str = "steady", log: Callable[[str], None] | None = None):
+                        use_dc: bool = False, accept: str = "steady", log: Callable[[str], None] | None = None,
+                        step: str | None = None):
     """(evaluate_speeds, FinalPolicy) for `calibrate` from a stored K (or dc) result.
 
     evaluate_speeds(v_cmd (n,)) runs w = K(v_cmd[j]) (the stored policy WITHOUT its speed map) on a
     constant-target rollout per targets[j] and seed, returns the steady speed (NaN: no steady run on
-    some seed; `accept` as `optim.speedmap.steady_speed`). CHOICE: Δc is left out by default (use_dc=False): the map corrects the policy's
+    some seed; `accept` as `optim.speedmap.steady_speed`). step: "fused" or "jax", the implementation of
+    the step where the result's plant allows it (`experiments.configs.config.on_step`; None: its own).
+    CHOICE: Δc is left out by default (use_dc=False): the map corrects the policy's
     steady speeds, which is what Fig. 4a shows; with Δc the strategies also act on v_tgt - v_step.
     """
     if accept not in ACCEPT:
@@ -161,9 +163,11 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
         raise ValueError("a speed map needs a K policy (a K or dc result), not a one-speed w result")
     cfg = fp.cfg
     th = cfg.thresholds()
+    backend = cfg.backend if step is None else \
+        config_mod.on_step({"backend": cfg.backend, "substeps": cfg.substeps}, step)["backend"]
     run, _ = constant_speed_rollouts(targets, dt=cfg.dt, t_sim=t_sim, settle=settle, terrain=terrain, seeds=seeds,
                                      rough_start=cfg.terrain.rough_start, name="speedmap",
-                                     backend=getattr(cfg, "backend", None), start_speed=cfg.start_speed)
+                                     backend=backend, start_speed=cfg.start_speed)
     wv = jax.jit(jax.vmap(fp.base.w))
     n = len(targets)
     dc = np.broadcast_to(fp.dc_si, (n, 5))

@@ -3,7 +3,7 @@
 Columns: folder; item (the paper item of its stage in experiments/paper/pipeline.toml, or "beyond: " and
 the first line of the folder's README.md); speeds (m/s, its targets); outcome (branch counts of the
 stored bests, e.g. "26 steady" or "9 success, 1 fall"); provenance (the plant it ran on, from
-provenance.json: device, dots, muscle substeps; "reconstructed" where that was filled in afterwards;
+provenance.json: device, the implementation of the step (jax or fused), dots, muscle substeps; "reconstructed" where that was filled in afterwards;
 "none" without one); generations (done / planned); wall (the search's wall time). Nothing is simulated.
 """
 from __future__ import annotations
@@ -68,7 +68,8 @@ def _provenance(prov: dict | None) -> str:
     code = (p.get("code") or {}).get("commit") or "?"
     dirty = "+dirty" if (p.get("code") or {}).get("dirty") else ""
     rec = ", reconstructed" if prov.get("reconstructed") else ""
-    return f"{dev}, {dots} dots, {p.get('muscle_substeps')} muscle substeps, {code[:7]}{dirty}{rec}"
+    step = p.get("step", "jax")  # the implementation of the step (docs/model.md, Implementations)
+    return f"{dev}, {step} step, {dots} dots, {p.get('muscle_substeps')} muscle substeps, {code[:7]}{dirty}{rec}"
 
 
 def _wall(s) -> str:
