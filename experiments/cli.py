@@ -23,6 +23,7 @@ import sys
 
 from experiments.robustness import cli as robustness_cli
 from experiments.paper import cli as paper_cli
+from experiments.progress import say
 
 # jax, mujoco and the runs are imported inside the commands that need them: `--help` and a usage error
 # answer in a fraction of a second instead of after seconds of imports (tests/test_readme.py holds it)
@@ -33,7 +34,7 @@ USAGE_ERRORS = (("experiments.runs.run", "UsageError"), ("experiments.configs.co
 
 
 def _err(msg: str) -> None:
-    print(f"neuromech: {msg}", file=sys.stderr, flush=True)
+    say(f"neuromech: {msg}")
 
 
 # ---------------------------------------------------------------- run
@@ -72,7 +73,7 @@ def cmd_plot(args) -> int:
 def cmd_export(args) -> int:
     from experiments.beyond import export
     export.export(args.result, args.format, out=args.out, speed=args.speed, t_sim=args.t_sim,
-                  overwrite=args.overwrite, log=lambda m: print(m, file=sys.stderr, flush=True))
+                  overwrite=args.overwrite, log=say)
     return 0
 
 

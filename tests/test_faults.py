@@ -80,7 +80,7 @@ def best(out: Path) -> dict:
 
 
 # ---------------------------------------------------------------- a damaged newest checkpoint
-def test_a_damaged_newest_checkpoint_is_set_aside_and_the_run_ends_as_an_undamaged_resume(tmp_path, fake_env):
+def test_a_damaged_newest_checkpoint_is_set_aside_and_the_run_ends_as_an_undamaged_resume(tmp_path, fake_env, capsys):
     cfg = config(tmp_path, checkpoint_every=1, keep_checkpoints=5)
     a = tmp_path / "a"
     assert go(cfg, a, generations=3) == 0
@@ -90,12 +90,9 @@ def test_a_damaged_newest_checkpoint_is_set_aside_and_the_run_ends_as_an_undamag
     for f in (a / results.CHECKPOINTS / "3").rglob("*"):
         if f.is_file():
             f.write_bytes(b"\0damaged")
-    said = []
-    run_mod.say, say = said.append, run_mod.say
-    try:  # (it used to die saving step 3 again: StepAlreadyExistsError)
-        assert go(cfg, a, resume=True, generations=5) == 0
-    finally:
-        run_mod.say = say
+    capsys.readouterr()
+    assert go(cfg, a, resume=True, generations=5) == 0  # (it used to die saving step 3 again: StepAlreadyExistsError)
+    said = capsys.readouterr().err.splitlines()
     assert go(cfg, b, resume=True, generations=5) == 0
     kept = a / results.CHECKPOINTS / f"3{checkpoint.DAMAGED}"
     assert kept.is_dir() and any(f.read_bytes() == b"\0damaged" for f in kept.rglob("*") if f.is_file())

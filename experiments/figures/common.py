@@ -1,19 +1,10 @@
 """What every figure module of `experiments.figures.plots` shares: a matplotlib figure made without pyplot (no
-global state, no display needed), its saving as PNG and SVG side by side, and the default progress
-printer (stderr). Apart so that each figure family imports it without importing `experiments.figures.plots`,
+global state, no display needed), and its saving as PNG and SVG side by side. Apart so that each figure family imports it without importing `experiments.figures.plots`,
 which imports them all.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
-from typing import Callable
-
-Progress = Callable[[str], None]
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
 
 
 def _figure(w: float, h: float):

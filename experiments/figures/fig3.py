@@ -12,7 +12,8 @@ import numpy as np
 from experiments.figures import human
 from experiments.store import results
 from experiments.figures.gait_cycles import G, gait_cycles
-from experiments.figures.common import Progress, _figure, _say
+from experiments.figures.common import _figure
+from experiments.progress import Progress, say
 
 FIG3_PANELS = (  # (key, row, col, title, y label)
     ("trunk", 0, 0, "trunk lean", "forward lean (deg)"),
@@ -26,7 +27,7 @@ FIG3_PANELS = (  # (key, row, col, title, y label)
 )
 
 
-def fig3(d: dict, progress: Progress = _say):
+def fig3(d: dict, progress: Progress = say):
     """Paper Fig. 3 from a trajectory dict; None (with a message) if no rollout has a complete cycle.
 
     One colour per rollout; line = mean over the gait cycles (right leg, touch-down to touch-down),

@@ -15,7 +15,8 @@ import numpy as np
 
 from experiments.runs import recording
 from experiments.store import pinning, results
-from experiments.figures.common import Progress, _figure, _say
+from experiments.figures.common import _figure
+from experiments.progress import Progress, say
 
 # Human running step lengths for Fig. 4b, (speed m/s, step length m) = speed / preferred step frequency.
 # CHOICE: the paper's source (Cavagna et al. 1988, its ref. [23]) gives its data only in a figure we could
@@ -50,7 +51,7 @@ def _pooled_w_rows(folders) -> list[dict]:
     return sorted(rows, key=lambda r: r["v_tgt"])
 
 
-def fig4(res: Path, progress: Progress = _say, record: bool | None = None):
+def fig4(res: Path, progress: Progress = say, record: bool | None = None):
     """Paper Fig. 4 of a w result (sweep.json + best_measures.json) or of a K / dc result (its K curve
     and the w results it was fitted to); None if the result has neither.
 

@@ -28,17 +28,18 @@ from typing import Sequence
 
 from experiments.runs import recording
 from experiments.store import results
-from experiments.figures.common import Progress, _save, _say
+from experiments.figures.common import _save
 from experiments.figures.fig3 import fig3, fig3_measures
 from experiments.figures.fig4 import fig4
 from experiments.figures.speed import fig5, fig6
+from experiments.progress import Progress, say
 
 FIGS = (3, 4, 5, 6)
 
 
 def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | None = None,
                 t_sim: float | None = None, stride: int = recording.DEFAULT_STRIDE,
-                progress: Progress = _say, out_dir: str | Path | None = None) -> dict[int, list[Path]]:
+                progress: Progress = say, out_dir: str | Path | None = None) -> dict[int, list[Path]]:
     """Make the requested figures of a result folder; {figure number: files written} (skipped ones absent).
 
     out_dir: where the figures (and a new recording) go; default the result folder itself."""
@@ -91,8 +92,8 @@ def cli_plot(args) -> int:
     record = True if args.record else (False if args.no_record else None)
     from experiments.runs import replay
     for line in replay.plot_plan(args.result, figs, record, args.t_sim):  # before it simulates: what, how long
-        _say(line)
+        say(line)
     out = plot_result(args.result, figs, record=record, t_sim=args.t_sim, stride=args.stride, out_dir=args.out)
     if not out:
-        _say("no figure could be made from this result")
+        say("no figure could be made from this result")
     return 0

@@ -10,7 +10,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from experiments.figures.common import Progress, _figure, _say
+from experiments.figures.common import _figure
+from experiments.progress import Progress, say
 
 def _speed_rollouts(d: dict, n_seg_ok: Callable[[int], bool]) -> list[int]:
     seg = np.asarray(d["seg_v_tgt"]) if "seg_v_tgt" in d else None
@@ -42,7 +43,7 @@ def speed_figure(d: dict, rollouts: Sequence[int], title: str):
     return fig
 
 
-def fig5(d: dict, progress: Progress = _say):
+def fig5(d: dict, progress: Progress = say):
     """Paper Fig. 5: speed through a speed change (rollouts with exactly 2 target segments)."""
     rs = _speed_rollouts(d, lambda n: n == 2)
     if not rs:
@@ -51,7 +52,7 @@ def fig5(d: dict, progress: Progress = _say):
     return speed_figure(d, rs, "Speed change under the speed policy: step speed v_step vs target v_tgt")
 
 
-def fig6(d: dict, progress: Progress = _say):
+def fig6(d: dict, progress: Progress = say):
     """Paper Fig. 6: tracking a target that changes several times (rollouts with >= 3 segments)."""
     rs = _speed_rollouts(d, lambda n: n >= 3)
     if not rs:

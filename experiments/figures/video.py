@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.figures.video_encode import Progress, _say, overlay_text, write_video
+from experiments.figures.video_encode import overlay_text, write_video
+from experiments.progress import Progress, say
 
 DEFAULT_FPS = 50
 DEFAULT_SIZE = (640, 360)  # width, height (px)
@@ -228,7 +229,7 @@ def frame_indices(t: np.ndarray, fps: float, done: np.ndarray | None = None) -> 
 
 
 def render_trajectory(d: dict, path: str | Path, rollout: str | int | None = None, fps: float = DEFAULT_FPS,
-                      size: tuple[int, int] = DEFAULT_SIZE, progress: Progress = _say) -> Path:
+                      size: tuple[int, int] = DEFAULT_SIZE, progress: Progress = say) -> Path:
     """Render one rollout of a trajectory dict (`experiments.store.results.load_trajectory`) to a video file."""
     r = rollout_index(d, rollout)
     lab = str(d["label"][r])
@@ -251,7 +252,7 @@ def render_trajectory(d: dict, path: str | Path, rollout: str | int | None = Non
 
 def replay_video(result: str | Path, path: str | Path, rollout: str | int | None = None,
                  fps: float = DEFAULT_FPS, size: tuple[int, int] = DEFAULT_SIZE, t_sim: float | None = None,
-                 record: bool | None = None, progress: Progress = _say) -> Path:
+                 record: bool | None = None, progress: Progress = say) -> Path:
     """Video of a result: its trajectory.npz (recorded now if missing or stale) rendered to `path`."""
     from experiments.runs import recording
     from experiments.store import results

@@ -8,18 +8,13 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Iterable
 
 import numpy as np
 
-Progress = Callable[[str], None]
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+from experiments.progress import Progress, say
 
 
 def overlay_text(img: np.ndarray, text: str) -> np.ndarray:
@@ -64,7 +59,7 @@ def encoder() -> str:
 
 
 def write_video(frames: Iterable[np.ndarray], path: str | Path, fps: float, size: tuple[int, int],
-                n_frames: int | None = None, progress: Progress = _say, every: int = 50) -> Path:
+                n_frames: int | None = None, progress: Progress = say, every: int = 50) -> Path:
     """Encode RGB frames (height, width, 3) uint8 to `path`; returns the file written.
 
     mp4 (H.264, yuv420p) through imageio-ffmpeg or ffmpeg; a .gif path, or no encoder, gives an

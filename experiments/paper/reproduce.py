@@ -11,12 +11,12 @@ status 3 like `neuromech run --max-minutes`; `--resume` continues it.
 """
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from experiments.paper import spec, stages
+from experiments.progress import say
 
 DEFAULT_OUT = Path("results") / "paper"
 EXIT_STOPPED = stages.EXIT_STOPPED
@@ -32,10 +32,6 @@ class ReproduceArgs:
     max_minutes: float | None = None  # wall time of this command (all its stages)
     doc: str | None = None  # --report: where to write (default docs/REPRODUCTION.md)
     pipeline: str | None = None  # another pipeline file (tests)
-
-
-def say(msg: str) -> None:
-    print(f"neuromech: {msg}", file=sys.stderr, flush=True)
 
 
 def _occupied(folder: Path) -> bool:

@@ -16,6 +16,7 @@ import argparse
 import math
 from pathlib import Path
 
+from experiments.progress import say
 from experiments.robustness.report import CONDITIONS, SETTLE, T_SIM, markdown, speed_change_rows, speed_change_table
 
 
@@ -89,11 +90,6 @@ def _positive(kind):
     return parse
 
 
-def _say(msg: str) -> None:
-    import sys
-    print(msg, file=sys.stderr, flush=True)
-
-
 def _on_step(cfg, step: str):
     """A stored config on the implementation `step` where its plant allows it (`experiments.configs.config.on_step`)."""
     from experiments.configs import config as config_mod
@@ -111,27 +107,27 @@ def cmd_robustness(args) -> int:
             raise SystemExit(f"neuromech robustness: --isas {','.join(bad)}: not one of {','.join(isa.ISAS)}")
         out = Path(args.out) if args.out else Path(args.result)
         files = isa.run_isas(args, args.isas, out)
-        _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
+        say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
         return 0
     names = [c.strip() for c in args.conditions.split(",")]
     from experiments.store import provenance, results
     res = results.result_dir(args.result)  # the plant it re-simulates on, and whether it is the result's own
-    _say(provenance.statement(res, _on_step(results.read_config(res), args.step), "robustness runs"))
+    say(provenance.statement(res, _on_step(results.read_config(res), args.step), "robustness runs"))
     if args.change:
         from experiments.robustness import change as rc
-        report, files = rc.run_change(args.result, seeds=args.seeds, condition_names=names, out=args.out, log=_say,
+        report, files = rc.run_change(args.result, seeds=args.seeds, condition_names=names, out=args.out, log=say,
                                       step=args.step)
         print(rc.markdown(report))
-        _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
+        say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
         return 0
     from experiments.robustness.trials import run_result
     sm = False if args.speedmap == "none" else args.speedmap
     report, files = run_result(args.result, speeds=args.speeds, seeds=args.seeds, t_sim=args.t_sim,
                                settle=args.settle,
                                condition_names=names, speedmap=sm,
-                               dc=args.dc, use_dc=not args.no_dc, out=args.out, log=_say, step=args.step)
+                               dc=args.dc, use_dc=not args.no_dc, out=args.out, log=say, step=args.step)
     print(markdown(report))
-    _say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
+    say(f"[robustness] wrote {', '.join(str(f) for f in files)}")
     return 0
 
 
@@ -154,12 +150,12 @@ def cmd_speedmap(args) -> int:
         c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
         terrain, seeds = c.terrain.kind, tuple(c.terrain.seeds[:1])
     from experiments.store import provenance, results
-    _say(provenance.statement(res, _on_step(results.read_config(res), args.step), "speedmap runs"))
+    say(provenance.statement(res, _on_step(results.read_config(res), args.step), "speedmap runs"))
     ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, terrain=terrain,
-                                          seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=_say,
+                                          seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=say,
                                           step=args.step)
     f0 = sm.load(args.f0) if args.f0 else None
-    cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, f0=f0, log=_say)
+    cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, f0=f0, log=say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol, "terrain": terrain, "seeds": list(seeds),
             "step": config_mod.step_of(config_mod.on_step({"backend": fp.cfg.backend, "substeps": fp.cfg.substeps},
                                                           args.step)),
@@ -169,13 +165,13 @@ def cmd_speedmap(args) -> int:
     path = out / ("speedmap.json" if cal.converged else "speedmap_unconverged.json")
     sm.save(path, cal.smap, meta)
     checkpoint.write_json(out / "speedmap_calibration.json", cal.as_dict())
-    _say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
+    say(f"[speedmap] {'converged' if cal.converged else 'NOT converged'}: max |actual - target| = "
          f"{cal.iterations[cal.best].max_abs_error:.4f} m/s; wrote {path}")
     if args.refine_generations:
         holds = args.hold_speeds or policies.HOLD_SPEEDS
         meta = policies.refine(res, out / "refined", speedmap=path, generations=args.refine_generations,
-                               population=args.refine_population, hold_speeds=holds, log=_say)
-        _say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")
+                               population=args.refine_population, hold_speeds=holds, log=say)
+        say(f"[speedmap] refined K + f: {meta}; wrote {out / 'refined'}")
     return 0 if cal.converged else 1
 
 
@@ -183,7 +179,7 @@ def cmd_accel(args) -> int:
     from experiments.store import provenance, results
     rows = [r for res in args.results for r in speed_change_rows(res)]  # (reads each config strictly)
     for res in args.results:  # what the table comes from: stored measures, and the plant they were found on
-        _say(provenance.stored_statement(results.result_dir(res)))
+        say(provenance.stored_statement(results.result_dir(res)))
     print(speed_change_table(rows))
     return 0
 

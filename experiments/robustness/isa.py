@@ -14,11 +14,8 @@ import tempfile
 from pathlib import Path
 from typing import Sequence
 
+from experiments.progress import say
 from optim import checkpoint
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
 
 
 ISAS = ("SSE4_2", "AVX", "AVX2")
@@ -70,7 +67,7 @@ def run_isas(args, isas: Sequence[str], out: Path) -> list[Path]:
             if getattr(args, "change", False):
                 cmd.append("--change")
             env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_max_isa={isa}".strip()}
-            _say(f"[robustness] {isa}: {' '.join(cmd[1:])}")
+            say(f"[robustness] {isa}: {' '.join(cmd[1:])}")
             subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
             reports[isa] = json.loads((Path(tmp) / f"{stem}.json").read_text())
     rows = isa_rows(reports)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import threading
 import time
 from pathlib import Path
@@ -14,6 +13,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from experiments.progress import Progress, say
 from experiments.store import pinning, provenance, results
 
 TRAJ_VERSION = 3  # 2: tau_lim (joint-stop torques), the applied ground force; 3: grf_peak
@@ -25,13 +25,6 @@ TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "tau_lim", "grf", "grf_peak", 
 KCURVE_SPEEDS = tuple(round(2.0 + 0.1 * k, 6) for k in range(26))  # m/s, 2.0 ... 4.5 (the w_sweep range)
 KCURVE_T_SIM, KCURVE_SETTLE = 10.0, 4.0  # s: as the w searches (v_avg over [4, 10] s)
 STEADY_BRANCHES = ("success", "steady")
-
-Progress = Callable[[str], None]
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
 
 def source_hash(res: Path, speedmap: bool = False) -> str:
     """sha256 over the files a recording depends on: the resolved config and the stored best parameters
@@ -100,7 +93,7 @@ class _Heartbeat:
 
 def record_result(result: str | Path, t_sim: float | None = None, stride: int = DEFAULT_STRIDE,
                   searches: Sequence[int] | None = None, speeds: Sequence[float] | None = None,
-                  save: bool = True, progress: Progress = _say, save_to: Path | None = None) -> dict:
+                  save: bool = True, progress: Progress = say, save_to: Path | None = None) -> dict:
     """Re-simulate a result's stored best and record it (`envs.rollout.record`, every `stride`-th step).
 
     Rebuilds the scenarios from `config.resolved.json` (`cfg.scenario_specs()`, `envs.scenario.stack`:
@@ -175,7 +168,7 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
 
 
 def trajectory_for(res: Path, record: bool | None = None, t_sim: float | None = None,
-                   stride: int = DEFAULT_STRIDE, progress: Progress = _say, save_to: Path | None = None) -> dict | None:
+                   stride: int = DEFAULT_STRIDE, progress: Progress = say, save_to: Path | None = None) -> dict | None:
     """The result's trajectory: the stored trajectory.npz, or a new recording.
 
     record=None: record if the file is missing or stale (its source hash differs from the result's);
@@ -213,7 +206,7 @@ def policy_rows(m, v_tgt: Sequence[float], th) -> list[dict]:
 
 
 def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: Callable | None = None,
-                  progress: Progress = _say) -> dict:
+                  progress: Progress = say) -> dict:
     """Run the K policy of a K or dc result at each constant command (without Δc: Fig. 4a is the
     policy's steady speed), on the result's own course (first terrain seed), start speed and backend;
     with its speed map too if it has one. Writes RESULT/kcurve.json; returns it.
@@ -248,7 +241,7 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
     return out
 
 
-def kcurve_for(res: Path, record: bool | None = None, progress: Progress = _say) -> dict | None:
+def kcurve_for(res: Path, record: bool | None = None, progress: Progress = say) -> dict | None:
     """RESULT/kcurve.json if current (record=None), else a new recording; record=False: never record."""
     path = res / results.KCURVE_FILE
     if record is not True and path.is_file():

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from experiments.configs import config as config_mod
+from experiments.progress import say
 from experiments.runs import runner
 from experiments.store import pinning, provenance, results
 from optim import checkpoint, sharding
@@ -48,10 +48,6 @@ class RunArgs:
 
 class UsageError(Exception):
     """A run refused before it starts (exit status 2), with the message to show."""
-
-
-def say(msg: str) -> None:
-    print(f"neuromech: {msg}", file=sys.stderr, flush=True)
 
 
 def fmt_time(s: float) -> str:
