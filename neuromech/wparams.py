@@ -233,31 +233,36 @@ def _check_values(where: str, values: dict[str, Any]) -> np.ndarray:
     return out
 
 
-def save(path: str | os.PathLike, w, meta: dict | None = None) -> None:
-    """Write w as named JSON `{"w": {name: value}, "units": {name: unit}, "meta": meta}`, atomically.
+def text(w, meta: dict | None = None, where: str = "w") -> str:
+    """The named JSON of w, `{"w": {name: value}, "units": {name: unit}, "meta": meta}`, as `save` writes it.
 
-    Raises ValueError (naming the file) if w is not (64,), not finite or outside the bounds, so that
-    every file written can be read back by `load`.
+    Raises ValueError (naming `where`) if w is not (64,), not finite or outside the bounds, so that every
+    text made can be read back by `load`.
     """
-    path = Path(path)
     arr = np.asarray(w, dtype=np.float64)
     if arr.shape != (N_W,):
-        raise ValueError(f"{path}: w must have shape ({N_W},), got {arr.shape}")
-    _check_values(str(path), {n: float(arr[i]) for i, n in enumerate(NAMES)})
+        raise ValueError(f"{where}: w must have shape ({N_W},), got {arr.shape}")
+    _check_values(where, {n: float(arr[i]) for i, n in enumerate(NAMES)})
     doc = {
         "w": {n: float(arr[i]) for i, n in enumerate(NAMES)},
         "units": {e.name: e.unit for e in TABLE},
         "meta": dict(meta or {}),
     }
     try:
-        text = json.dumps(doc, indent=2, allow_nan=False)
+        return json.dumps(doc, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as err:
-        raise ValueError(f"{path}: meta is not JSON-serialisable: {err}") from None
+        raise ValueError(f"{where}: meta is not JSON-serialisable: {err}") from None
+
+
+def save(path: str | os.PathLike, w, meta: dict | None = None) -> None:
+    """Write w as named JSON (`text`), atomically (ValueError naming the file as `text` raises it)."""
+    path = Path(path)
+    data = text(w, meta, str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)  # atomic on POSIX: readers see the old or the new file, never half

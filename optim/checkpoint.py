@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import tempfile
 import warnings
 from pathlib import Path
@@ -213,9 +214,9 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder and os.replace."""
-    path = Path(path)
+def _temp_beside(path: Path, data: str | bytes) -> str:
+    """`data` written in full (flushed, fsync'd, ordinary file mode) to a new temporary file beside `path`;
+    its name. Nothing is left behind when the write fails."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -224,11 +225,61 @@ def write_atomic(path: Path, data: str | bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, file_mode())  # mkstemp makes 0600; results are ordinary files
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return tmp
+
+
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder and os.replace: a reader, or a
+    stop at any moment, sees the old file or the new one, never half of one."""
+    path = Path(path)
+    tmp = _temp_beside(path, data)
+    try:
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_together(files: dict[Path, str | bytes]) -> None:
+    """Write several files so that a stop by signal leaves all old or all new ones.
+
+    Every file is first written in full to a temporary beside it; then the temporaries replace their
+    targets with SIGINT and SIGTERM held back, so a Ctrl-C lands before or after the set, not inside."""
+    staged = []
+    try:
+        for path, data in files.items():
+            staged.append((_temp_beside(Path(path), data), Path(path)))
+        with _signals_held():
+            for tmp, path in staged:
+                os.replace(tmp, path)
+            staged = []
+    finally:
+        for tmp, _ in staged:
+            Path(tmp).unlink(missing_ok=True)
+
+
+class _signals_held:
+    """Defer SIGINT/SIGTERM while a few renames run (main thread only; elsewhere a no-op)."""
+
+    def __enter__(self):
+        self.got, self.old = [], {}
+        try:
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self.old[s] = signal.signal(s, lambda n, f: self.got.append(n))
+        except ValueError:  # not the main thread
+            self.old = {}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+        for n in self.got:
+            signal.raise_signal(n)
+        return False
 
 
 def write_json(path: Path, obj: Any) -> None:

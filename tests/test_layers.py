@@ -111,7 +111,7 @@ def handed_on(root: Path = ROOT) -> list[str]:
         own, _ = names[mod]
         if not own and any(name and f"{target}.{name}" not in mods for target, name, _ in _project_imports(path)):
             bad.append(f"{path.relative_to(root)}: a facade (imports project names, defines none)")
-    users = [p for p in sorted(root.rglob("*.py")) if not {".venv", ".git", "build"} & set(p.parts)]
+    users = [p for d in (*PACKAGES, "tests", "benchmarks") for p in sorted((root / d).rglob("*.py"))]
     for path in users:
         tree = ast.parse(path.read_text(), filename=str(path))
         bound = {}  # local name -> project module it stands for

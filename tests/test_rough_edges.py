@@ -85,7 +85,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_one_before(tmp_path):
 
 def test_files_written_together_are_all_old_or_all_new(tmp_path, monkeypatch):
     a, b = tmp_path / "a.json", tmp_path / "b.csv"
-    results.write_together({a: "old a\n", b: "old b\n"})
+    checkpoint.write_together({a: "old a\n", b: "old b\n"})
     real = os.fsync
     calls = []
 
@@ -97,7 +97,7 @@ def test_files_written_together_are_all_old_or_all_new(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "fsync", failing_fsync)
     with pytest.raises(OSError):
-        results.write_together({a: "new a\n", b: "new b\n"})
+        checkpoint.write_together({a: "new a\n", b: "new b\n"})
     assert a.read_text() == "old a\n" and b.read_text() == "old b\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.csv"]  # no temporaries left
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from neuromech.body import MUSCLES
+from optim import checkpoint
 
 FORMATS = ("c3d", "opensim")
 LEGS = ("r", "l")
@@ -117,7 +118,7 @@ def _table(path: Path, name: str, t: np.ndarray, columns: dict[str, np.ndarray],
     head = [name, "version=1", f"nRows={len(t)}", f"nColumns={len(columns) + 1}",
             f"inDegrees={'yes' if in_degrees else 'no'}", "endheader", "\t".join(["time", *columns])]
     data = np.column_stack([t, *columns.values()])
-    path.write_text("\n".join(head) + "\n" + "\n".join("\t".join(f"{v + 0.0:.8g}" for v in row) for row in data) + "\n")
+    checkpoint.write_atomic(path, "\n".join(head) + "\n" + "\n".join("\t".join(f"{v + 0.0:.8g}" for v in row) for row in data) + "\n")
     return path
 
 
@@ -167,7 +168,7 @@ def write_trc(path: Path, mo: Motion) -> Path:
             "Frame#\tTime\t" + "\t\t\t".join(MARKERS) + "\t\t",
             "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(m) for a in "XYZ"), ""]
     rows = [f"{i + 1}\t{mo.t[i]:.8g}\t" + "\t".join(f"{v:.6f}" for v in xyz[i].ravel()) for i in range(n)]
-    path.write_text("\n".join(head + rows) + "\n")
+    checkpoint.write_atomic(path, "\n".join(head + rows) + "\n")
     return path
 
 
@@ -181,7 +182,7 @@ def write_opensim(out: Path, stem: str, mo: Motion) -> list[Path]:
              _table(out / f"{stem}_activations.sto", f"{stem}_activations", mo.t, acts, False),
              _table(grf, f"{stem}_grf", mo.t, grf_columns(mo), False)]
     xml = out / f"{stem}_grf.xml"
-    xml.write_text(external_loads_xml(grf.name))
+    checkpoint.write_atomic(xml, external_loads_xml(grf.name))
     return files + [xml, write_trc(out / f"{stem}_markers.trc", mo)]
 
 

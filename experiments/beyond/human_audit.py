@@ -208,6 +208,7 @@ def figure(path: Path, body: Body = DEFAULT) -> None:
 
 
 def main(argv=None) -> None:
+    from optim import checkpoint
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path)
     ap.add_argument("--fig", type=Path)
@@ -217,11 +218,11 @@ def main(argv=None) -> None:
                sensor_maps=sensor_maps())
     print(json.dumps(out, indent=1))
     if a.json:
-        a.json.write_text(json.dumps(out, indent=1) + "\n")
+        checkpoint.write_atomic(a.json, json.dumps(out, indent=1) + "\n")
     if a.fig:
         figure(a.fig)
     if a.md:
-        a.md.write_text("\n".join(render(out)) + "\n")
+        checkpoint.write_atomic(a.md, "\n".join(render(out)) + "\n")
 
 
 

@@ -77,7 +77,7 @@ def main(argv=None) -> None:
     from experiments.configs import config
     from experiments.runs import runner
     from neuromech import wparams
-    from optim import maps
+    from optim import checkpoint, maps
     cfg = config.load(a.config)
     problem, cols = runner.build(cfg)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -91,8 +91,8 @@ def main(argv=None) -> None:
         w = maps.unstack(problem.pmap, 0).w(np.asarray(best["best_z"], np.float32))
         wparams.save(a.out / "best_w.json", np.asarray(w), meta=dict(config=cfg.name, best_J=best["best_J"],
                                                                       restart=best["restart"]))
-        f.write_text(json.dumps(dict(config=cfg.name, stall=a.stall, tol=a.tol, gens_max=a.gens_max,
-                                     restarts=allr), indent=1) + "\n")
+        checkpoint.write_atomic(f, json.dumps(dict(config=cfg.name, stall=a.stall, tol=a.tol, gens_max=a.gens_max,
+                                                   restarts=allr), indent=1) + "\n")
         if rec["stopped"] != "time":
             done_now.append(rec)
         print(f"[{cfg.name}] restart {rec['restart']} pop {rec['population']}: {rec['generations']} generations, "

@@ -145,10 +145,12 @@ def render_doc(doc: Path) -> None:
     """Refill every block `<!-- generated: PATH -->` ... `<!-- end generated -->` of doc with the file at PATH
     (relative to the repository root), so the doc's tables are the result files', never retyped."""
     import re
+
+    from optim import checkpoint
     root = Path(__file__).resolve().parents[2]
     text = doc.read_text()
     pat = re.compile(r"(<!-- generated: (\S+) -->\n).*?(<!-- end generated -->)", re.S)
-    doc.write_text(pat.sub(lambda m: m.group(1) + (root / m.group(2)).read_text() + m.group(3), text))
+    checkpoint.write_atomic(doc, pat.sub(lambda m: m.group(1) + (root / m.group(2)).read_text() + m.group(3), text))
 
 
 def main(argv=None) -> None:
@@ -163,19 +165,20 @@ def main(argv=None) -> None:
     ap.add_argument("--searches", type=Path, help="also write the table of what the given result folders cost here")
     ap.add_argument("--restarts", nargs=2, metavar=("FOLDER", "MD"), help="write FOLDER's restart table to MD")
     a = ap.parse_args(argv)
+    from optim import checkpoint
     if a.render:
         render_doc(a.render)
         return
     rows = probe(a.w[0], a.config) if a.probe else score(a.w, a.config, a.population)
     print("\n".join(table(rows)))
     if a.md:
-        a.md.write_text("\n".join(table(rows)) + "\n")
+        checkpoint.write_atomic(a.md, "\n".join(table(rows)) + "\n")
     if a.searches:
-        a.searches.write_text("\n".join(search_table(search_rows(a.w))) + "\n")
+        checkpoint.write_atomic(a.searches, "\n".join(search_table(search_rows(a.w))) + "\n")
     if a.restarts:
-        Path(a.restarts[1]).write_text("\n".join(restart_table(a.restarts[0])) + "\n")
+        checkpoint.write_atomic(Path(a.restarts[1]), "\n".join(restart_table(a.restarts[0])) + "\n")
     if a.json:
-        a.json.write_text(json.dumps(rows, indent=1) + "\n")
+        checkpoint.write_atomic(a.json, json.dumps(rows, indent=1) + "\n")
 
 
 if __name__ == "__main__":

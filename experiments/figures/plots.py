@@ -33,6 +33,7 @@ from experiments.figures.fig3 import fig3, fig3_measures
 from experiments.figures.fig4 import fig4
 from experiments.figures.speed import fig5, fig6
 from experiments.progress import Progress, say
+from optim import checkpoint
 
 FIGS = (3, 4, 5, 6)
 
@@ -76,7 +77,7 @@ def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | N
             if 3 in out:
                 table = fig3_measures(d)
                 if table is not None:
-                    (dest / "fig3_measures.md").write_text(table + "\n")
+                    checkpoint.write_atomic(dest / "fig3_measures.md", table + "\n")
                     out[3].append(dest / "fig3_measures.md")
     for n, paths in sorted(out.items()):
         progress(f"fig{n}: wrote {', '.join(str(p) for p in paths)}")

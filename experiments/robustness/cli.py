@@ -137,8 +137,8 @@ def cmd_speedmap(args) -> int:
     from optim import checkpoint
     from optim import speedmap as sm
 
-    res = Path(args.result)
-    res = res.parent if res.is_file() else res
+    from experiments.store import results
+    res = results.result_dir(args.result)
     out = Path(args.out) if args.out else res
     targets = args.targets
     if args.refine_generations:  # the refinement's config is checked before hours of calibration, not after

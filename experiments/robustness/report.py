@@ -70,8 +70,7 @@ def speed_change_rows(result: str | Path) -> list[dict]:
     a_tgt = (v_tgt[1] - v_tgt[0]) / dt and a_meas = (v_avg[1] - v_avg[0]) / dt, with
     dt = t_reach[1] - seg_start[1] (s; inf when the new target was never reached: a = 0)."""
     from experiments.store import results
-    res = Path(result)
-    res = res.parent if res.is_file() else res
+    res = results.result_dir(result)
     resolved, bm = res / "config.resolved.json", res / "best_measures.json"
     for p in (resolved, bm):
         if not p.is_file():

@@ -14,7 +14,7 @@ A result folder of `neuromech run` (default results/<config name>/) holds:
   init/, pinned.json    the run's own copy of its [init] files (`experiments.store.pinning`)
   trajectory.npz, kcurve.json, speedmap.json, robustness.json, fig*.png/svg: written by the commands
                         of docs/figures.md and docs/beyond.md
-The files of one generation are written together (`write_together`): a stop by signal leaves either the
+The files of one generation are written together (`optim.checkpoint.write_together`): a stop by signal leaves either the
 previous generation's set or the new one.
 """
 from __future__ import annotations
@@ -23,9 +23,6 @@ import csv
 import io
 import json
 import math
-import os
-import signal
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -139,53 +136,6 @@ def read_history(folder: str | Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-# ---------------------------------------------------------------- writing a generation's files together
-def write_together(files: dict[Path, str]) -> None:
-    """Write several text files so that a stop by signal leaves all old or all new ones.
-
-    Every file is first written in full to a temporary beside it; then the temporaries replace their
-    targets with SIGINT and SIGTERM held back, so a Ctrl-C lands before or after the set, not inside."""
-    staged = []
-    try:
-        for path, text in files.items():
-            path = Path(path)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-            staged.append((tmp, path))
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.chmod(tmp, checkpoint.file_mode())
-        with _signals_held():
-            for tmp, path in staged:
-                os.replace(tmp, path)
-            staged = []
-    finally:
-        for tmp, _ in staged:
-            Path(tmp).unlink(missing_ok=True)
-
-
-class _signals_held:
-    """Defer SIGINT/SIGTERM while a few renames run (main thread only; elsewhere a no-op)."""
-
-    def __enter__(self):
-        self.got, self.old = [], {}
-        try:
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self.old[s] = signal.signal(s, lambda n, f: self.got.append(n))
-        except ValueError:  # not the main thread
-            self.old = {}
-        return self
-
-    def __exit__(self, *exc):
-        for s, h in self.old.items():
-            signal.signal(s, h)
-        for n in self.got:
-            signal.raise_signal(n)
-        return False
-
-
 # ---------------------------------------------------------------- best parameters and measures
 def load_w(path: str | Path) -> np.ndarray:
     """A named w JSON (`neuromech.wparams.load`) as float32 (64,)."""
@@ -244,11 +194,6 @@ def _json_text(obj) -> str:
     return json.dumps(obj, indent=2, allow_nan=True) + "\n"
 
 
-def _w_text(w: np.ndarray, meta: dict) -> str:
-    """The text `neuromech.wparams.save` writes (its names and range checks included)."""
-    with tempfile.TemporaryDirectory() as d:
-        wparams.save(Path(d) / "w.json", w, meta=meta)
-        return (Path(d) / "w.json").read_text()
 
 
 def found_generation(history: list[list] | None, i: int, best_J: float) -> int | None:
@@ -263,7 +208,7 @@ def found_generation(history: list[list] | None, i: int, best_J: float) -> int |
 def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, generation: int,
            history: list[list] | None = None, prov: dict | None = None) -> list[Path]:
     """Write the best parameters and their measures (and history.csv of `history` rows, provenance.json of
-    `prov`, if given), all together (`write_together`). pmap: the search's stacked parameter map. Returns
+    `prov`, if given), all together (`optim.checkpoint.write_together`). pmap: the search's stacked parameter map. Returns
     the files written."""
     out = Path(out)
     best_z, best_J, best_branch = np.asarray(best_z), np.asarray(best_J), np.asarray(best_branch)
@@ -278,7 +223,7 @@ def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, ge
             # jitted, as the search maps z inside its jitted generation: eager float32 ops round
             # differently (no fused multiply-add), and a one-ulp w replays another gait
             w = np.asarray(jax.jit(maps.unstack(pmap, i).w)(jnp.asarray(best_z[i])), np.float64)
-            files[out / w_file(cfg, i)] = _w_text(w, {**meta(i), "v_tgt": cfg.speeds[i]})
+            files[out / w_file(cfg, i)] = wparams.text(w, {**meta(i), "v_tgt": cfg.speeds[i]}, where=str(out / w_file(cfg, i)))
             names_w.append(w_file(cfg, i))
         files[out / SWEEP_FILE] = _json_text({
             "v_tgt": list(cfg.speeds), "files": names_w, "best_J": [float(J) for J in best_J],
@@ -300,7 +245,7 @@ def export(out: Path, cfg: Config, pmap, best_z, best_J, best_branch, best_m, ge
         files[out / HISTORY_FILE] = history_csv(history)
     if prov is not None:
         files[out / provenance.PROVENANCE_FILE] = provenance.text(prov)
-    write_together(files)
+    checkpoint.write_together(files)
     return list(files)
 
 
@@ -315,9 +260,7 @@ def save_trajectory(path: str | Path, data: dict) -> Path:
     """Write a trajectory dict (arrays with a leading rollout axis, `meta` a JSON string) atomically."""
     path = Path(path)
     data = {**data, "meta": np.array(json.dumps(meta_of(data)))}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **data)
-    tmp.replace(path)
+    checkpoint.atomic_via(path, lambda tmp: np.savez_compressed(tmp, **data))
     return path
 
 
