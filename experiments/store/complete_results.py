@@ -31,7 +31,6 @@ sys.path.insert(0, str(ROOT))
 from experiments.configs import config as config_mod  # noqa: E402
 from experiments.store import provenance, results  # noqa: E402
 from optim import checkpoint  # noqa: E402
-from optim import checkpoint  # noqa: E402
 
 # key -> (commit that added it, the value a result made before it ran with, why)
 KEY_HISTORY = {
