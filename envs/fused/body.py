@@ -46,10 +46,15 @@ VCE = _s("VCE", 18)
 FSUM = _s("FSUM", 18)
 LCE = _s("LCE", 18)  # muscle state during the substeps
 ACT = _s("ACT", 18)
+MK = _s("MK", 6 * 18)  # per muscle k = 9 leg + m, as (18,) rows: l_opt, 1/l_opt, 1/l_slack, f_max, v_max l_opt, 0.05 l_opt
+MK_LOPT, MK_RLOPT, MK_RLSL, MK_FMAX, MK_SCALE, MK_LMIN = (MK + 18 * i for i in range(6))
+LMS = _s("LMS", 18)  # the substep's MTU length
+MSTIM = _s("MSTIM", 18)  # the stimulations the muscles advance under (at a fixed offset: SIMD needs it)
 MM = _s("MM", 81)  # mass matrix
 BIAS = _s("BIAS", 9)
 JB = _s("JB", 126)  # (7 bodies, [x, z], 9) CoM jacobians
 ACC = _s("ACC", 14)  # (7, 2) J-dot q-dot
+PITCH = _s("PITCH", 63)  # (7 bodies, 9) 1.0 where coordinate i enters body b's pitch (planar._E)
 JJ = _s("JJ", 126)  # (14 rows, 9) = [normals; tangentials]
 GJ = _s("GJ", 126)
 AA = _s("AA", 90)  # (9, 10) augmented system
@@ -279,104 +284,157 @@ def _sq_pos(x):
     return x * x if x > 0.0 else 0.0
 
 
-def f_se(cf, m, l, l_mtu):
-    """`muscles.f_se` of muscle m at CE length l (m) and MTU length l_mtu (m), normalised."""
-    lsl = cf[C_MTU + MTU_LSLACK * 9 + m]
-    return _sq_pos(((l_mtu - l) / lsl - 1.0) / cf[C_MUS_EPS])
+EXP_FLOOR = -40.0  # exp_neg(x) = exp(max(x, EXP_FLOOR)): f_L below e^-40 = 4e-18 changes no force (see exp_neg)
 
 
-def velocity(cf, m, l, l_mtu, act):
-    """`muscles._velocity` of muscle m (0..8) and its derivative in l_ce: (v m/s, dv/dl 1/s, f_se, f_l, f_v)."""
-    lopt = cf[C_MTU + MTU_LOPT * 9 + m]
-    lsl = cf[C_MTU + MTU_LSLACK * 9 + m]
-    w = cf[C_MUS_W]
-    eps = cf[C_MUS_EPS]
-    l_n = l / lopt
-    xse = ((l_mtu - l) / lsl - 1.0) / eps
-    fse = _sq_pos(xse)
-    dfse = -2.0 * xse / (lsl * eps) if xse > 0.0 else 0.0
-    u = (l_n - 1.0) / w
+def exp_neg(x):
+    """exp(x) for x <= 0 in plain arithmetic (a loop of these becomes SIMD code; a libm call does not):
+    exp(x / 64) by its Taylor series to degree 14, squared six times; relative error below 1e-13 on
+    [EXP_FLOOR, 0]. Used for the force-length factor f_L = exp(ln c |u|^3): where |u|^3 ln c < -40 the
+    muscle is beyond 3 widths from l_opt, f_PE >= 9 dominates A f_L + f_PE by 1e18, and f_L's own
+    terms (A f_L f_V F_max) are below 1e-14 N."""
+    y = max(x, EXP_FLOOR) * (1.0 / 64.0)
+    p = 1.0 + y * (1.0 + y * (1.0 / 2.0 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (
+        1.0 / 720.0 + y * (1.0 / 5040.0 + y * (1.0 / 40320.0 + y * (1.0 / 362880.0 + y * (
+            1.0 / 3628800.0 + y * (1.0 / 39916800.0 + y * (1.0 / 479001600.0 + y * (
+                1.0 / 6227020800.0 + y * (1.0 / 87178291200.0))))))))))))))
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    return p * p
+
+
+def f_se(l, l_mtu, rlsl, reps):
+    """`muscles.f_se` at CE length l (m) and MTU length l_mtu (m), normalised; rlsl = 1 / l_slack,
+    reps = 1 / eps_ref."""
+    x = ((l_mtu - l) * rlsl - 1.0) * reps
+    return x * x if x > 0.0 else 0.0
+
+
+def muscle_consts(cf, wk):
+    """The per-muscle constants as (18,) rows in wk[MK:] (`MK_*`), so that the muscle loops run over
+    k = 0..17 on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant."""
+    for k in range(18):
+        m = k % 9
+        lopt = cf[C_MTU + MTU_LOPT * 9 + m]
+        wk[MK_LOPT + k] = lopt
+        wk[MK_RLOPT + k] = 1.0 / lopt
+        wk[MK_RLSL + k] = 1.0 / cf[C_MTU + MTU_LSLACK * 9 + m]
+        wk[MK_FMAX + k] = cf[C_MTU + MTU_FMAX * 9 + m]
+        wk[MK_SCALE + k] = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
+        wk[MK_LMIN + k] = 0.05 * lopt
+
+
+def velocity(l, l_mtu, act, rlopt, rlsl, scale, w, rw, rw2, reps, logc, K, N):
+    """`muscles._velocity` of one muscle and its derivative in l_ce: (v m/s, dv/dl 1/s, f_se, f_l, f_v).
+
+    l, l_mtu m, act 1; rlopt = 1 / l_opt, rlsl = 1 / l_slack (1/m), scale = v_max l_opt (m/s); the shape
+    constants w, 1/w, 2/w, 1/eps_ref, ln c, K, N. Written without data-dependent branches (each case
+    computed, one selected) and with one division per branch-free case, so that a loop over muscles
+    becomes SIMD code; the same arithmetic as the JAX law up to the rounding of x / c against x (1/c)."""
+    # every `x if c else y` below selects between two computed values (no branch around arithmetic)
+    l_n = l * rlopt
+    xse = ((l_mtu - l) * rlsl - 1.0) * reps
+    xs = xse if xse > 0.0 else 0.0  # f_se = x^2 for x > 0
+    fse = xs * xs
+    dfse = -2.0 * xs * rlsl * reps
+    u = (l_n - 1.0) * rw
     au = abs(u)
-    logc = cf[C_MUS_LOGC]
-    fl = math.exp(logc * au * au * au)
-    sgn = 1.0 if u > 0.0 else (-1.0 if u < 0.0 else 0.0)
-    dfl = fl * logc * 3.0 * au * au * sgn / (w * lopt)
-    fpe = _sq_pos(u)
-    dfpe = 2.0 * u / (w * lopt) if u > 0.0 else 0.0
-    xbe = ((1.0 - w) - l_n) / (w / 2.0)
-    fbe = _sq_pos(xbe)
-    dfbe = -2.0 * xbe / ((w / 2.0) * lopt) if xbe > 0.0 else 0.0
+    fl = exp_neg(logc * au * au * au)
+    dfl = fl * logc * 3.0 * au * u * rw * rlopt  # |u| u = |u|^2 sign(u)
+    up = u if u > 0.0 else 0.0  # f_pe = u^2 for u > 0
+    fpe = up * up
+    dfpe = 2.0 * up * rw * rlopt
+    xbe = ((1.0 - w) - l_n) * rw2
+    xb = xbe if xbe > 0.0 else 0.0  # f_be = x^2 for x > 0
+    fbe = xb * xb
+    dfbe = -2.0 * xb * rw2 * rlopt
     den0 = act * fl + fpe
-    if den0 > F_GUARD:
-        den = den0
-        dden = act * dfl + dfpe
-    else:
-        den = F_GUARD
-        dden = 0.0
-    fv = (fse + fbe) / den
-    dfv = ((dfse + dfbe) - fv * dden) / den
-    K = cf[C_MUS_K]
-    N = cf[C_MUS_N]
-    if fv <= 1.0:
-        d1 = 1.0 + K * fv
-        inv = (fv - 1.0) / d1
-        dinv = (1.0 + K) / (d1 * d1)
-    elif fv <= N:
-        d2 = (N - 1.0) + 7.56 * K * (N - fv)
-        inv = (fv - 1.0) / d2
-        dinv = (d2 + 7.56 * K * (fv - 1.0)) / (d2 * d2)
-    else:
-        inv = 1.0 + 0.01 * (fv - N)
-        dinv = 0.01
-    scale = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
+    dden0 = act * dfl + dfpe
+    guard = den0 > F_GUARD
+    den = den0 if guard else F_GUARD
+    dden = dden0 if guard else 0.0
+    rden = 1.0 / den
+    fv = (fse + fbe) * rden
+    dfv = ((dfse + dfbe) - fv * dden) * rden
+    # inverse force-velocity: shortening (fv <= 1), lengthening (1 < fv <= N), the linear tail (fv > N)
+    low = fv <= 1.0
+    d1 = 1.0 + K * fv
+    d2 = (N - 1.0) + 7.56 * K * (N - fv)
+    d = d1 if low else d2
+    rd = 1.0 / d
+    inv0 = (fv - 1.0) * rd
+    n2 = d2 + 7.56 * K * (fv - 1.0)
+    num = (1.0 + K) if low else n2
+    dinv0 = num * rd * rd
+    tail = fv > N
+    inv1 = 1.0 + 0.01 * (fv - N)
+    inv = inv1 if tail else inv0
+    dinv = 0.01 if tail else dinv0
     return inv * scale, dinv * dfv * scale, fse, fl, fv
 
 
-def muscle_out(cf, k, m, l, l_mtu, act, wk):
-    """`muscles.observe` of muscle k = 9 leg + m into the MuscleOut slots of wk."""
-    v, _, fse, fl, fv = velocity(cf, m, l, l_mtu, act)
-    fmax = cf[C_MTU + MTU_FMAX * 9 + m]
-    lopt = cf[C_MTU + MTU_LOPT * 9 + m]
-    wk[FMTU + k] = fse * fmax
-    wk[FCE + k] = act * fl * fv * fmax
-    wk[LCN + k] = l / lopt
-    wk[VCN + k] = v / lopt
-    wk[VCE + k] = v
+def observe_all(cf, lce_src, act_src, lm_off, wk):
+    """`muscles.observe` of all 18 muscles from l_ce lce_src (18,) m and activations act_src (18,) at the
+    MTU lengths wk[lm_off:] into the MuscleOut slots of wk (FMTU, FCE, LCN, VCN, VCE)."""
+    muscle_consts(cf, wk)
+    w = cf[C_MUS_W]
+    rw, rw2, reps = 1.0 / w, 2.0 / w, 1.0 / cf[C_MUS_EPS]
+    logc, K, N = cf[C_MUS_LOGC], cf[C_MUS_K], cf[C_MUS_N]
+    for k in range(18):
+        l = lce_src[k]
+        a = act_src[k]
+        rlopt = wk[MK_RLOPT + k]
+        v, _, fse, fl, fv = velocity(l, wk[lm_off + k], a, rlopt, wk[MK_RLSL + k], wk[MK_SCALE + k],
+                                     w, rw, rw2, reps, logc, K, N)
+        fmax = wk[MK_FMAX + k]
+        wk[FMTU + k] = fse * fmax
+        wk[FCE + k] = a * fl * fv * fmax
+        wk[LCN + k] = l * rlopt
+        wk[VCN + k] = v * rlopt
+        wk[VCE + k] = v
 
 
 def advance_muscles(cf, n_sub, h, stim_off, wk):
     """`physics._advance_muscles` (n_sub >= 2) or `muscles.advance` (n_sub = 1) from wk[LCE], wk[ACT]
     under the stimulations wk[stim_off:]: the activation lag exact over h/n, l_ce by the linearly implicit
     Euler step at the MTU length predicted for the substep's end. Leaves the state in wk[LCE], wk[ACT],
-    the last MuscleOut in its slots and the mean tendon force in wk[FSUM]."""
+    the last MuscleOut in its slots and the mean tendon force in wk[FSUM]. The substeps are the outer
+    loop and the 18 independent muscles the inner one (SIMD lanes on the CPU)."""
+    muscle_consts(cf, wk)
     coef = cf[C_ACT_COEF]
     dts = h / n_sub
+    w = cf[C_MUS_W]
+    rw, rw2, reps = 1.0 / w, 2.0 / w, 1.0 / cf[C_MUS_EPS]
+    logc, K, N = cf[C_MUS_LOGC], cf[C_MUS_K], cf[C_MUS_N]
     for k in range(18):
-        m = k % 9
-        lopt = cf[C_MTU + MTU_LOPT * 9 + m]
-        fmax = cf[C_MTU + MTU_FMAX * 9 + m]
-        l = wk[LCE + k]
-        a = wk[ACT + k]
-        stim = wk[stim_off + k]
-        fsum = 0.0
-        lm = wk[LMTU + k]
-        for s in range(n_sub):
-            if n_sub > 1:
-                lm = wk[LMTU + k] + ((s + 1) * h / n_sub) * wk[LDOT + k]
-            a = a + (stim - a) * coef
-            v0, dvdl, _, _, _ = velocity(cf, m, l, lm, a)
-            l = l + dts * v0 / (1.0 - dts * min(dvdl, 0.0))
-            l = max(l, 0.05 * lopt)
-            fsum += f_se(cf, m, l, lm) * fmax  # the substep's tendon force (the rest only after the last)
-        v, _, fse, fl, fv = velocity(cf, m, l, lm, a)
-        wk[LCE + k] = l
-        wk[ACT + k] = a
-        wk[FMTU + k] = fse * fmax
-        wk[FCE + k] = a * fl * fv * fmax
-        wk[LCN + k] = l / lopt
-        wk[VCN + k] = v / lopt
-        wk[VCE + k] = v
-        wk[FSUM + k] = fsum / n_sub
+        wk[FSUM + k] = 0.0
+        wk[LMS + k] = wk[LMTU + k]
+        wk[MSTIM + k] = wk[stim_off + k]
+    for s in range(n_sub):
+        fr = ((s + 1) * h / n_sub) if n_sub > 1 else 0.0
+        for k in range(18):
+            lm = wk[LMTU + k] + fr * wk[LDOT + k]  # n_sub = 1: fr = 0, the step's end length
+            a = wk[ACT + k]
+            a = a + (wk[MSTIM + k] - a) * coef
+            l = wk[LCE + k]
+            rlsl = wk[MK_RLSL + k]
+            v0, dvdl, _, _, _ = velocity(l, lm, a, wk[MK_RLOPT + k], rlsl, wk[MK_SCALE + k],
+                                         w, rw, rw2, reps, logc, K, N)
+            # min(dv/dl, 0), max(l, 0.05 l_opt) as selects that keep a NaN (jnp.minimum / maximum)
+            l = l + dts * v0 / (1.0 - dts * (0.0 if dvdl >= 0.0 else dvdl))
+            lmin = wk[MK_LMIN + k]
+            l = lmin if l < lmin else l
+            wk[LCE + k] = l
+            wk[ACT + k] = a
+            wk[LMS + k] = lm
+            wk[FSUM + k] += f_se(l, lm, rlsl, reps) * wk[MK_FMAX + k]  # the substep's tendon force
+    observe_all(cf, wk[LCE:LCE + 18], wk[ACT:ACT + 18], LMS, wk)  # the full law once, after the last substep
+    rn = 1.0 / n_sub
+    for k in range(18):
+        wk[FSUM + k] = wk[FSUM + k] * rn
 
 
 WK_BODY = _s.size  # scratch used so far: the other device modules allocate after it

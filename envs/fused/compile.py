@@ -14,6 +14,9 @@ import pathlib
 import types
 
 MODULES = ("envs.fused.body", "envs.fused.solve", "envs.fused.ctrl", "envs.fused.meas", "envs.fused.loop")
+# small device functions called inside the muscle loops: inlined by numba on the CPU (LLVM alone does not
+# inline them, and a loop with a call in it stays scalar); NVVM inlines device functions by itself
+INLINE_CPU = frozenset({"velocity", "exp_neg", "f_se"})
 
 
 def _namespace(decorate) -> dict:
@@ -67,7 +70,8 @@ def cpu():
 
     cache = os.environ.get("NEUROMECH_NUMBA_CACHE") or str(pathlib.Path(__file__).resolve().parents[2] / ".numba_cache")
     numba.config.CACHE_DIR = str(pathlib.Path(cache) / _source_hash())
-    jit = lambda f: numba.njit(f, cache=True, error_model="numpy")  # noqa: E731
+    jit = lambda f: numba.njit(f, cache=True, error_model="numpy",  # noqa: E731
+                               inline="always" if f.__name__ in INLINE_CPU else "never")
     ns = _namespace(jit)
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(run_cpu.__code__, ns, "run_cpu")
