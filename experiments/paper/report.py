@@ -54,10 +54,11 @@ def provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
     if sj.is_file():
         d = json.loads(sj.read_text())
         bud = budget_text(res) if (res / "config.resolved.json").is_file() else "–"
+        start = "".join(f", started from `{p}`" for p in (d.get("start") or {}).values())
         return (f"`neuromech reproduce --stage {stage} --budget {d['budget']}`",
                 f"{d['machine']}, {_minutes(d['wall_s'])}, {d['date']}",
-                f"**{d['budget']}**: {bud}" + ("" if d["status"] == "done" else
-                                              ", stopped by its time budget (`--resume` continues it)"))
+                f"**{d['budget']}**: {bud}{start}" + ("" if d["status"] == "done" else
+                                                     ", stopped by its time budget (`--resume` continues it)"))
     lg = legacy.get(stage, {})
     hist = _history(res)
     wall = _minutes(max(float(r["wall_s"]) for r in hist)) if hist else lg.get("wall", "–")
@@ -215,6 +216,8 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
         sj = folder / "stage.json"
         d = json.loads(sj.read_text()) if sj.is_file() else None
         at = "moved in" if d is None else d["budget"] + ("" if d["status"] == "done" else " (stopped, resumable)")
+        if d is not None and d.get("start"):  # the budget's own start instead of the inputs
+            reads = ", ".join(f"`{p}`" for p in d["start"].values()) + " (this budget's start)"
         lines.append(f"| {st.name} | `{shown_out}/{st.name}/` | {reads} | {at} |")
     lines += ["", "## Implementations of the step", "", IMPL_TEXT, "",
               "| folder | step | skeleton | dots | device | provenance |", "|---|---|---|---|---|---|"]

@@ -57,8 +57,10 @@ def reproduce(args: ReproduceArgs, log=say) -> int:
             continue
         if _occupied(folder) and not args.resume:
             raise spec.PipelineError(f"{folder} exists; pass --resume to continue it, or choose another --out")
-        log(f"[reproduce] stage {st.name} ({st.item}), budget {args.budget}, reading "
-            f"{', '.join(str(out / p) for p in st.inputs.values()) or 'its own config'}")
+        start = st.budgets.get(args.budget, {}).get("start")  # this budget's own start instead of the inputs
+        log(f"[reproduce] stage {st.name} ({st.item}), budget {args.budget}, " + (
+            f"starting from {', '.join(start.values())}" if start else
+            f"reading {', '.join(str(out / p) for p in st.inputs.values()) or 'its own config'}"))
         t0 = time.perf_counter()
         left = None if args.max_minutes is None else args.max_minutes - (t0 - t_start) / 60.0
         if left is not None and left <= 0:
