@@ -4,7 +4,7 @@ A config is looked up by name (`experiments/configs/<name>.toml`) or by path. Ev
 problem (TOML syntax, unknown key, wrong type, out-of-range value, inconsistent keys) raises
 `ConfigError` naming the file, the key path and what is allowed. The key reference is docs/search.md.
 The section models ([terrain], [sweep], [[schedule]], [push], [dc], [init]) are in
-`experiments.configs.sections` and re-exported here; this module holds the whole `Config`, its
+`experiments.configs.sections`; this module holds the whole `Config`, its
 cross-section checks and derived values, and the loading and error formatting.
 """
 from __future__ import annotations

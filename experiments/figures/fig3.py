@@ -2,8 +2,7 @@
 (Hamner & Delp 2013), and the table of its gait measures beside the human values (fig3_measures.md).
 
 The one figure that draws human data next to the model, and the only consumer of the gait-cycle
-analysis (`experiments.figures.gait_cycles`), so it is apart from the speed figures; `experiments.figures.plots`
-re-exports it.
+analysis (`experiments.figures.gait_cycles`), so it is apart from the speed figures.
 """
 from __future__ import annotations
 

@@ -2,8 +2,7 @@
 
 A w result's rows come from its `sweep.json` + `best_measures.json` (no simulation); a K or dc result
 adds its K curve (`experiments.runs.recording.kcurve_for`) beside the w results its K was fitted to.
-It reads result files rather than a trajectory, so it is apart from the trajectory figures;
-`experiments.figures.plots` re-exports it.
+It reads result files rather than a trajectory, so it is apart from the trajectory figures.
 """
 from __future__ import annotations
 

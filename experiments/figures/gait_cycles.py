@@ -8,7 +8,7 @@ are the muscle torques on the inner angles, + = hip extension, knee extension, a
 The vertical ground force is the right foot's normal force (heel + ball) in body weights.
 
 Pure numpy, no matplotlib: the cycles are numbers that tests and tables read as well as the figure
-(`experiments.figures.fig3`); `experiments.figures.plots` re-exports every name here.
+(`experiments.figures.fig3`).
 """
 from __future__ import annotations
 
@@ -77,7 +77,7 @@ def gait_cycles(d: dict, r: int, leg: int = 0, window: int | None = -1,
     """Cut rollout r at the touch-downs of `leg`, resample every cycle to 0..100 % (N_CYCLE samples).
 
     Cycles are kept if they lie inside v_avg window `window` (None: anywhere) and end before a fall.
-    The default is the last window, the speed a schedule ends at: the window `plots_fig3.fig3_measures`
+    The default is the last window, the speed a schedule ends at: the window `fig3.fig3_measures`
     measures, so the figure's legend and the gait-measure table name the same speed.
     If none lies in the window, every complete cycle before a fall is used but the first (the start
     transient). Returns {"pct": (N_CYCLE,), "<quantity>": (n_cycles, N_CYCLE), "stance_pct": (n_cycles,),

@@ -1,8 +1,7 @@
 """Paper Figs. 5 and 6, speed over time from a recorded trajectory: through one speed change (rollouts
 with 2 target segments) and tracking a target that changes several times (3 or more).
 
-The two are one drawing (`speed_figure`) over different rollouts, so they share this module;
-`experiments.figures.plots` re-exports them.
+The two are one drawing (`speed_figure`) over different rollouts, so they share this module.
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ Table I (`speed_change_rows`): for every 2-segment scenario of a K/dc/push resul
 acceleration a = (v_tgt,2 - v_tgt,1) / dt, dt = t_reach[1] - seg_start[1] (the Eq. (3a) time to reach
 the new target, from best_measures.json), and the same with the measured window speeds.
 Both only format or read stored numbers (no simulation), so they live apart from the rollouts of
-`experiments.robustness.trials`, which re-exports them.
+`experiments.robustness.trials`.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-# the robustness rollouts' defaults live here, not in experiments.robustness.trials (which re-exports them), so
+# the robustness rollouts' defaults live here, not in experiments.robustness.trials (which imports them), so
 # that the command line reads them without importing NumPy (`neuromech --help`)
 T_SIM = 10.0  # s, each robustness rollout (the w searches' length)
 SETTLE = 4.0  # s, v_avg over [4, 10] s

@@ -20,7 +20,7 @@ RESULT/robustness.md (atomic). The rollouts are injected (`rollouts(condition, s
 the real one is `experiments.runs.policies.constant_speed_rollouts`, the tests use stand-ins.
 
 The written report and the Table I read-out are in `experiments.robustness.report`, the `neuromech
-robustness | speedmap | accel` commands in `experiments.robustness.cli`; both are re-exported here.
+robustness | speedmap | accel` commands in `experiments.robustness.cli`.
 """
 from __future__ import annotations
 
