@@ -19,7 +19,7 @@ import pydantic
 from pydantic import BaseModel, Field
 
 from envs.scenario import ScenarioSpec
-from experiments.configs.sections import DcConfig, Init, Push, Schedule, Speed, Sweep, Terrain, _Model
+from experiments.configs.sections import DcConfig, Init, Push, Schedule, Speed, Sweep, Terrain, Strict
 from experiments.configs.ensemble import Robust, expand
 
 CONFIG_DIR = Path(__file__).resolve().parent
@@ -40,7 +40,7 @@ class ConfigError(ValueError):
         super().__init__("\n".join(f"invalid config {self.source}: {k or '<top level>'}: {m}" for k, m in self.problems))
 
 
-class Config(_Model):
+class Config(Strict):
     """One search of the paper (see docs/search.md for every key, unit and range)."""
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")

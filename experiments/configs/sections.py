@@ -18,13 +18,13 @@ Speed = Annotated[float, Field(gt=0.0, lt=10.0)]  # m/s
 Strategy = Literal["C1", "C2", "C3", "C4", "C5"]
 
 
-class _Model(BaseModel):
+class Strict(BaseModel):
     # strict: a wrong type is an error, not a conversion ("64" is no population, true no seed); validate()
     # goes through JSON, where strict mode still takes an array for a tuple and an integer for a float
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
 
-class Sweep(_Model):
+class Sweep(Strict):
     """Target speeds start, start + step, ..., stop (m/s, inclusive)."""
 
     start: Speed
@@ -43,7 +43,7 @@ class Sweep(_Model):
         return tuple(round(self.start + k * self.step, 9) for k in range(n))
 
 
-class Schedule(_Model):
+class Schedule(Strict):
     """One speed-change rollout: target v_tgt[k] (m/s) from t_switch[k-1] (s) on; t_switch[-1] = 0."""
 
     label: str = Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$")
@@ -60,7 +60,7 @@ class Schedule(_Model):
         return self
 
 
-class Terrain(_Model):
+class Terrain(Strict):
     """flat ground, or a 10 m rough section (+-2 cm) from each seed, starting at rough_start (m)."""
 
     kind: Literal["flat", "rough"] = "flat"
@@ -69,7 +69,7 @@ class Terrain(_Model):
     amp: float = Field(0.02, gt=0.0, le=0.1)  # m, height bound of the rough section (paper: +-2 cm)
 
 
-class Init(_Model):
+class Init(Strict):
     """Where the search starts (paths; relative ones are taken from the current directory).
 
     w: a named w JSON (`neuromech.wparams.save`); K: a K JSON (`best_K.json`); w_sweep: the result
@@ -97,7 +97,7 @@ class Init(_Model):
         return Init(w=f(self.w), K=f(self.K), w_sweep=sw, dc=f(self.dc))
 
 
-class DcConfig(_Model):
+class DcConfig(Strict):
     """Speed-change strategies: `search` the searched entries; `init` (5,) the start, config units
     C1-C3 N m/(m/s) (hip, knee, ankle torque), C4-C5 deg/(m/s) (alpha_tgt, theta_tgt)."""
 
@@ -122,7 +122,7 @@ class DcConfig(_Model):
         return v
 
 
-class Push(_Model):
+class Push(Strict):
     """An external horizontal push on the trunk (HAT CoM; `envs.scenario.push_force`): `force` N
     (forward +, backward -), from `start` s for `duration` s. Table I "ext push" (docs/beyond.md)."""
 

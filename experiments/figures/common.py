@@ -7,12 +7,12 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def _figure(w: float, h: float):
+def figure(w: float, h: float):
     from matplotlib.figure import Figure
     return Figure(figsize=(w, h), layout="constrained")
 
 
-def _save(fig, res: Path, name: str) -> list[Path]:
+def save(fig, res: Path, name: str) -> list[Path]:
     paths = [res / f"{name}.png", res / f"{name}.svg"]
     for p in paths:
         fig.savefig(p, dpi=150 if p.suffix == ".png" else None)

@@ -11,7 +11,7 @@ import numpy as np
 from experiments.figures import human
 from experiments.store import results
 from experiments.figures.gait_cycles import G, gait_cycles
-from experiments.figures.common import _figure
+from experiments.figures.common import figure
 from experiments.progress import Progress, say
 
 FIG3_PANELS = (  # (key, row, col, title, y label)
@@ -45,7 +45,7 @@ def fig3(d: dict, progress: Progress = say):
         cycles[lab] = g
     if not cycles:
         return None
-    fig = _figure(13, 5.6)
+    fig = figure(13, 5.6)
     axs = fig.subplots(2, 4, sharex=True)
     colors = [f"C{k}" for k in range(10)]
     for k, (lab, g) in enumerate(cycles.items()):

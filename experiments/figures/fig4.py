@@ -14,7 +14,7 @@ import numpy as np
 
 from experiments.runs import recording
 from experiments.store import pinning, results
-from experiments.figures.common import _figure
+from experiments.figures.common import figure
 from experiments.progress import Progress, say
 
 # Human running step lengths for Fig. 4b, (speed m/s, step length m) = speed / preferred step frequency.
@@ -73,7 +73,7 @@ def fig4(res: Path, progress: Progress = say, record: bool | None = None):
         return None
     steady = [r for r in rows if r["branch"] in recording.STEADY_BRANCHES]
     other = [r for r in rows if r["branch"] not in recording.STEADY_BRANCHES]
-    fig = _figure(9, 4)
+    fig = figure(9, 4)
     ax_a, ax_b = fig.subplots(1, 2)
     vt = np.array([r["v_tgt"] for r in rows] + list((kc or {}).get("speeds", [])) or [3.0])
     lo, hi = float(vt.min()) - 0.2, float(vt.max()) + 0.2

@@ -28,7 +28,7 @@ from typing import Sequence
 
 from experiments.runs import recording
 from experiments.store import results
-from experiments.figures.common import _save
+from experiments.figures.common import save
 from experiments.figures.fig3 import fig3, fig3_measures
 from experiments.figures.fig4 import fig4
 from experiments.figures.speed import fig5, fig6
@@ -59,7 +59,7 @@ def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | N
     if 4 in figs:
         f = fig4(res, progress, record=record)
         if f is not None:
-            out[4] = _save(f, dest, "fig4")
+            out[4] = save(f, dest, "fig4")
     need = [n for n in figs if n in (3, 5, 6)]
     if need:
         if (res / "config.resolved.json").is_file():
@@ -73,7 +73,7 @@ def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | N
                 if n in need:
                     f = fn(d, progress)
                     if f is not None:
-                        out[n] = _save(f, dest, f"fig{n}")
+                        out[n] = save(f, dest, f"fig{n}")
             if 3 in out:
                 table = fig3_measures(d)
                 if table is not None:

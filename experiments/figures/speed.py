@@ -9,7 +9,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from experiments.figures.common import _figure
+from experiments.figures.common import figure
 from experiments.progress import Progress, say
 
 def _speed_rollouts(d: dict, n_seg_ok: Callable[[int], bool]) -> list[int]:
@@ -22,7 +22,7 @@ def _speed_rollouts(d: dict, n_seg_ok: Callable[[int], bool]) -> list[int]:
 
 def speed_figure(d: dict, rollouts: Sequence[int], title: str):
     """Speed over time of the given rollouts: v_step (solid), v_tgt (dashed), pelvis vx (faint)."""
-    fig = _figure(9, 3.8)
+    fig = figure(9, 3.8)
     ax = fig.subplots()
     for k, r in enumerate(rollouts):
         lab, c = str(d["label"][r]), f"C{k % 10}"

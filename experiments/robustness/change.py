@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from experiments.robustness import trials
-from experiments.robustness.report import CONDITIONS, _fmt, _thresholds_json, condition_head
+from experiments.robustness.report import CONDITIONS, fmt, thresholds_json, condition_head
 
 CHANGE_CONDITIONS = CONDITIONS + trials.CHANGE_ONLY
 FILE = "robustness_change"  # RESULT/robustness_change.json, .md
@@ -146,7 +146,7 @@ def run_change(result: str | Path, *, seeds: Sequence[int] = trials.DEFAULT_SEED
         rows.append({**cond.as_dict(), "frac_running": sum(r["n_running"] for r in per) / n,
                      "frac_on_speed": sum(r["n_success"] for r in per) / n, "per_schedule": per})
     report = {"result": str(res_dir), "name": cfg.name, "search": cfg.search,
-              "thresholds": _thresholds_json(th), "conditions": rows}
+              "thresholds": thresholds_json(th), "conditions": rows}
     dest = Path(out) if out is not None else res_dir
     checkpoint.write_json(dest / f"{FILE}.json", report)
     checkpoint.write_atomic(dest / f"{FILE}.md", markdown(report) + "\n")
@@ -166,7 +166,7 @@ def markdown(report: dict) -> str:
                   "|---|---|---|---|---|---|"]
         for r in c["per_schedule"]:
             dv = "–" if not r.get("dv_abs_mean") else ", ".join(f"{x:.2f}" for x in r["dv_abs_mean"])
-            acc = "–" if "a_mean" not in r else f"{_fmt(r['a_mean'], '+.2f')} ({_fmt(r['a_min'], '+.2f')} … {_fmt(r['a_max'], '+.2f')})"
+            acc = "–" if "a_mean" not in r else f"{fmt(r['a_mean'], '+.2f')} ({fmt(r['a_min'], '+.2f')} … {fmt(r['a_max'], '+.2f')})"
             lines.append(f"| {r['search']} | {r['schedule']} | {r['n_running']}/{r['n_runs']} | "
                          f"{r['n_success']}/{r['n_runs']} | {acc} | {dv} |")
         lines.append("")

@@ -22,7 +22,7 @@ SETTLE = 4.0  # s, v_avg over [4, 10] s
 CONDITIONS = ("unseen_rough", "unseen_rough_3cm", "flat", "half_dt", "half_dt_rough", "noisy_rough")
 
 
-def _fmt(x, spec: str = "+.3f") -> str:
+def fmt(x, spec: str = "+.3f") -> str:
     return "–" if x is None else format(x, spec)
 
 
@@ -49,13 +49,13 @@ def markdown(report: dict) -> str:
                   "|---|---|---|---|---|---|"]
         for r in c["per_speed"]:
             lines.append(f"| {r['v_tgt']:.2f} | {r['n_running']}/{r['n_runs']} ({r['frac_running']:.0%}) | "
-                         f"{r['n_on_speed']}/{r['n_runs']} | {_fmt(r['err_mean'])} | {_fmt(r['err_abs_mean'], '.3f')} | "
-                         f"{_fmt(r['err_abs_max'], '.3f')} |")
+                         f"{r['n_on_speed']}/{r['n_runs']} | {fmt(r['err_mean'])} | {fmt(r['err_abs_mean'], '.3f')} | "
+                         f"{fmt(r['err_abs_max'], '.3f')} |")
         lines.append("")
     return "\n".join(lines)
 
 
-def _thresholds_json(th) -> dict:
+def thresholds_json(th) -> dict:
     """Thresholds as strict JSON: an unbounded value (the §III-C constraint off) becomes None."""
     return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in dataclasses.asdict(th).items()}
 

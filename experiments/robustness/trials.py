@@ -31,7 +31,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from experiments.robustness.report import CONDITIONS, SETTLE, T_SIM, _thresholds_json, markdown
+from experiments.robustness.report import CONDITIONS, SETTLE, T_SIM, thresholds_json, markdown
 
 DEFAULT_SEEDS = tuple(range(1000, 1010))  # terrain seeds no packaged search uses (they use 0)
 K_SPEEDS = (2.4, 2.7, 3.0, 3.3, 3.6, 3.9)  # m/s, default commanded speeds of a K or dc result
@@ -213,7 +213,7 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
         raise ValueError("no speeds to evaluate")
     th = cfg.thresholds()
     rows = evaluate(fp.policy, fp.dc_si, speeds, conditions, rollouts, th, log)
-    report = {"policy": fp.describe(), "speeds": list(speeds), "thresholds": _thresholds_json(th),
+    report = {"policy": fp.describe(), "speeds": list(speeds), "thresholds": thresholds_json(th),
               "conditions": rows}
     dest = Path(out) if out is not None else Path(fp.source)
     checkpoint.write_json(dest / "robustness.json", report)
