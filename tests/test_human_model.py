@@ -160,3 +160,40 @@ def test_the_fused_kernel_runs_the_body_variants_from_their_own_numbers(tmp_path
         assert cf[L.C_LIM_LO + 2] == pytest.approx(kw["body"].limits.ankle_lo, rel=1e-6)
         assert np.allclose(cf[L.C_MTU_PREF:L.C_MTU_PREF + 27], np.float32(np.radians(kw["body"].mtu.phi_ref_deg)).reshape(-1),
                            rtol=1e-6)
+
+
+# ---- what the audit finds (experiments/beyond/human_audit.py), each against the sources' own numbers
+def test_read_against_the_ankle_ball_line_the_soleus_is_weak_for_most_of_a_human_cycle():
+    # the sole reading keeps the 4000 N SOL near its optimum through a human cycle; the ball-line reading
+    # would leave it below half its force for most of it: the sole is the reading the numbers were made for
+    from experiments.beyond import human_audit
+    sole, ball = human_audit.operating_ranges(), human_audit.operating_ranges(BALL)
+    assert sole["SOL"]["weak_share"] < 0.2 and ball["SOL"]["weak_share"] > 0.6
+    assert ball["GAS"]["weak_share"] >= sole["GAS"]["weak_share"]
+
+
+def test_s14_leaves_the_glutei_weak_at_an_extended_hip_where_geyer_and_herr_2010_keep_them_strong():
+    from experiments.beyond import human_audit
+    s14, g06 = human_audit.operating_ranges(), human_audit.operating_ranges(human_audit.g06_hip())
+    assert s14["GLU"]["weak_share"] > 2 * g06["GLU"]["weak_share"] > 0.0
+    assert s14["GLU"]["l_min"] < 0.55 < g06["GLU"]["l_min"]
+    # only the hip attachments differ
+    assert np.array_equal(human_audit.g06_hip().mtu.l_slack, DEFAULT.mtu.l_slack)
+
+
+def test_the_model_cycle_read_out_equals_the_human_cycle_one_on_the_same_angles():
+    # model_cycle on a stand-in recording that replays the human swing with slack tendons (F = 0) reads the
+    # swing maps exactly as sensor_maps does along the human swing
+    from types import SimpleNamespace
+    from experiments.beyond import human_audit
+    cyc = human_audit.human_cycle()
+    sw = cyc["x_pct"] >= 40.0
+    phi = np.radians(np.stack([cyc["phi_h"][sw], cyc["phi_k"][sw], cyc["phi_a"][sw]], -1))
+    n = len(phi)
+    traj = SimpleNamespace(t=np.arange(n) * 1e-3 + 5.0, phi=np.repeat(phi[:, None], 2, 1), f_mtu=np.zeros((n, 2, 9)),
+                           act=np.full((n, 2, 9), 0.5), phase=np.ones((n, 2), int))
+    got = human_audit.model_cycle(traj)["sensor_maps"]
+    want = human_audit.sensor_maps()
+    for k, v in want.items():
+        assert got[k]["bias_mean_deg"] == pytest.approx(v["bias_mean_deg"], abs=1e-6)
+        assert got[k]["slope"] == pytest.approx(v["slope"], rel=1e-6)

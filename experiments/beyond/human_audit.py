@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from neuromech.body import DEFAULT, DEG, MUSCLES, Body
+from neuromech.body import DEFAULT, DEG, MUSCLES, Body, with_ankle_reference
 
 EPS_REF = DEFAULT.mus.eps_ref
 
@@ -181,6 +181,148 @@ def sensor_maps(body: Body = DEFAULT, cyc: dict | None = None, swing_from_pct: f
     return out
 
 
+# Geyer & Herr 2010's hip attachments (facts §2.3, G06 table; the muscles' F_max, l_opt, l_slack are S14's = G06's):
+# (muscle, r m, phi_ref deg, rho) at the hip
+G06_HIP = (("HFL", 0.10, 180.0, 0.5), ("GLU", 0.10, 150.0, 0.5), ("HAM", 0.08, 155.0, 0.7))
+
+
+def g06_hip(body: Body = DEFAULT) -> Body:
+    """`body` with G06's hip attachments of HFL, GLU and HAM in place of S14's (for comparison only: the paper
+    uses S14's, "identical to those in [5]")."""
+    import dataclasses
+    t = body.mtu
+    r, ref, rho = t.r_max.copy(), t.phi_ref_deg.copy(), t.rho.copy()
+    for m, rr, pr, rh in G06_HIP:
+        i = MUSCLES.index(m)
+        r[i, 0], ref[i, 0], rho[i, 0] = rr, pr, rh
+    return dataclasses.replace(body, mtu=dataclasses.replace(t, r_max=r, phi_ref_deg=ref, rho=rho))
+
+
+def record_runner(folder: str = "results/paper/runner_3ms", seed: int = 0, t_end: float = 10.0, stride: int = 4,
+                  plant: dict | None = None):
+    """(Trajectory, Body) of a stored result on its course `seed` (its rough section), NumPy arrays; `plant`:
+    config keys of a model variant (ankle_reference, swing_leg_angle) to record it on instead."""
+    from experiments.api import Result, load_result
+    res = load_result(folder)
+    if plant:
+        from experiments.configs import config as cfgmod
+        res = Result(folder=res.folder, cfg=cfgmod.override(res.cfg, **plant), pmap=res.pmap)
+    kw = res.cfg.env_kwargs()
+    return res.record(res.scenario(v_tgt=res.cfg.speeds[0], t_end=t_end, rough_seed=seed), stride=stride), \
+        kw.get("body", DEFAULT)
+
+
+def model_cycle(traj, body: Body = DEFAULT, t0: float = 4.0) -> dict:
+    """What the human-cycle read-outs are on a recorded MODEL gait (both legs, samples from t0 s): each MTU's
+    l_CE/l_opt range (tendon stretched by the recorded F_MTU, facts §2.4), the time share with f_L < 0.5,
+    the same share while the muscle is active (a > 0.1) and the share in the buffer region (l_CE < (1 - w)
+    l_opt); the joint ranges (deg); the share of stance on each ankle stop; the §5.1 length maps along the
+    model's own swing (phase > 0), as `sensor_maps` does along the human's."""
+    from neuromech.reflex import CtrlConsts
+    t = np.asarray(traj.t)
+    sel = t >= t0
+    phi = np.degrees(np.asarray(traj.phi)[sel])                     # (n, 2, 3)
+    f = np.asarray(traj.f_mtu)[sel]                                  # (n, 2, 9)
+    act = np.asarray(traj.act)[sel]
+    swing = np.asarray(traj.phase)[sel] > 0                          # (n, 2)
+    tb, m = body.mtu, body.mus
+    ln, fl = [], []
+    for leg in range(2):
+        l_mtu, _ = _geometry(body, phi[:, leg, :])
+        l_se = tb.l_slack * (1.0 + EPS_REF * np.sqrt(np.clip(f[:, leg] / tb.f_max, 0.0, None)))
+        x = (l_mtu - l_se) / tb.l_opt
+        ln.append(x)
+        fl.append(np.exp(np.log(m.c) * np.abs((x - 1.0) / m.w) ** 3))
+    ln, fl = np.stack(ln, 1), np.stack(fl, 1)                        # (n, 2, 9)
+    out = {"muscles": {}}
+    for i, name in enumerate(MUSCLES):
+        on = act[..., i] > 0.1
+        out["muscles"][name] = dict(
+            l_min=float(ln[..., i].min()), l_max=float(ln[..., i].max()),
+            weak_share=float(np.mean(fl[..., i] < 0.5)),
+            weak_active_share=float(np.mean(fl[..., i][on] < 0.5)) if on.any() else float("nan"),
+            active_share=float(np.mean(on)), buffer_share=float(np.mean(ln[..., i] < 1.0 - m.w)))
+    out["joints"] = {j: dict(min=float(phi[..., k].min()), max=float(phi[..., k].max()))
+                     for k, j in enumerate(("phi_h", "phi_k", "phi_a"))}
+    st = ~swing
+    L = body.limits
+    pa = phi[..., 2][st]
+    out["stance_on_stop"] = {"ankle dorsiflexion": float(np.mean(pa < L.ankle_lo / DEG)) if pa.size else 0.0,
+                             "ankle plantarflexion": float(np.mean(pa > L.ankle_hi / DEG)) if pa.size else 0.0}
+    cc = CtrlConsts.from_body(body, 5e-4)
+    g = lambda x: float(np.asarray(x))  # noqa: E731
+    ph, pk = phi[..., 0][swing] * DEG, phi[..., 1][swing] * DEG
+    alpha = ph - pk / 2
+    lsw = ln[swing]                                                  # (n_sw, 9)
+    i = {n: MUSCLES.index(n) for n in MUSCLES}
+    maps = {"alpha from l_RF (M6 HFL, Sw2 end)": (alpha, g(cc.alpha_ref_RF) + (lsw[:, i["RF"]] - 1) / g(cc.k_RF)),
+            "alpha from l_HAM (M6 GLU, M9, Sw3)": (alpha, g(cc.alpha_ref_HAM) - (lsw[:, i["HAM"]] - 1) / g(cc.k_HAM)),
+            "phi_k from l_BFSH (Sw1 end)": (pk, g(cc.phi_ref_BFSH) + (lsw[:, i["BFSH"]] - 1) / g(cc.k_BFSH)),
+            "phi_h from l_HFL (M10)": (ph, g(cc.phi_ref_HFL) + (lsw[:, i["HFL"]] - 1) / g(cc.k_HFL)),
+            "phi_h from l_GLU (M10)": (ph, g(cc.phi_ref_GLU) - (lsw[:, i["GLU"]] - 1) / g(cc.k_GLU))}
+    out["sensor_maps"] = {}
+    for name, (true, est) in maps.items():
+        err = (est - true) / DEG
+        out["sensor_maps"][name] = dict(bias_mean_deg=float(err.mean()), bias_min_deg=float(err.min()),
+                                        bias_max_deg=float(err.max()), slope=float(np.polyfit(true, est, 1)[0]))
+    out["_curves"] = dict(t=t[sel], f_l=fl, swing=swing, alpha_true=alpha, alpha_rf=maps[
+        "alpha from l_RF (M6 HFL, Sw2 end)"][1], phi_a=phi[..., 2])
+    return out
+
+
+def render_model(human: dict, model: dict, label: str) -> list[str]:
+    """Markdown: the human cycle's read-outs (`operating_ranges`, `sensor_maps`) beside a model gait's
+    (`model_cycle`)."""
+    out = [f"| MTU | human 3 m/s cycle: share f_L < 0.5 | {label}: share f_L < 0.5 | {label}: share f_L < 0.5 "
+           f"while active (a > 0.1) | {label}: l_CE/l_opt range |", "|---|---|---|---|---|"]
+    for mname in MUSCLES:
+        h, mm = human["operating_ranges"][mname], model["muscles"][mname]
+        lo = "slack" if mm["l_min"] < 1.0 - DEFAULT.mus.w else f"{mm['l_min']:.2f}"
+        out.append(f"| {mname} | {100 * h['weak_share']:.0f} % | {100 * mm['weak_share']:.0f} % | "
+                   f"{100 * mm['weak_active_share']:.0f} % | {lo} … {mm['l_max']:.2f} |")
+    hc = human_cycle()
+    jn = {"phi_h": "hip phi_h", "phi_k": "knee phi_k", "phi_a": "ankle phi_a"}
+    out += ["", f"| joint range, deg | human 3 m/s cycle | {label} |", "|---|---|---|"]
+    for k, lab in jn.items():
+        out.append(f"| {lab} | {hc[k].min():.0f} … {hc[k].max():.0f} | {model['joints'][k]['min']:.0f} … "
+                   f"{model['joints'][k]['max']:.0f} |")
+    out += ["", f"Share of {label}'s stance on the ankle dorsiflexion stop: "
+            f"{100 * model['stance_on_stop']['ankle dorsiflexion']:.0f} %, on the plantarflexion stop: "
+            f"{100 * model['stance_on_stop']['ankle plantarflexion']:.0f} %.", "",
+            f"| controller length map (facts §5.1) | along the human swing: bias mean (min … max) deg, slope | "
+            f"along {label}'s swing |", "|---|---|---|"]
+    for k, v in model["sensor_maps"].items():
+        h = human["sensor_maps"][k]
+        out.append(f"| {k} | {h['bias_mean_deg']:+.1f} ({h['bias_min_deg']:+.1f} … {h['bias_max_deg']:+.1f}), "
+                   f"{h['slope']:.2f} | {v['bias_mean_deg']:+.1f} ({v['bias_min_deg']:+.1f} … "
+                   f"{v['bias_max_deg']:+.1f}), {v['slope']:.2f} |")
+    return out
+
+
+def model_figure(path: Path, model: dict, label: str) -> None:
+    """The model gait's f_L of HAM, GAS, GLU over time and the RF-read leg angle against the true one along
+    its swing."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    c = model["_curves"]
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    sel = (c["t"] >= c["t"][0]) & (c["t"] <= c["t"][0] + 1.5)
+    for name in ("GLU", "HAM", "VAS", "GAS", "SOL"):
+        ax[0].plot(c["t"][sel], c["f_l"][sel, 0, MUSCLES.index(name)], label=name)
+    ax[0].set(xlabel="time (s), right leg", ylabel="f_L at the recorded tendon force", ylim=(0, 1.05),
+              title=f"{label}: force-length factor")
+    ax[0].legend(fontsize=7, ncol=3)
+    ax[1].plot(np.degrees(c["alpha_true"]), np.degrees(c["alpha_rf"]), ".", ms=1.5, label="read through l_RF")
+    lo, hi = np.degrees(c["alpha_true"]).min(), np.degrees(c["alpha_true"]).max()
+    ax[1].plot([lo, hi], [lo, hi], "k--", lw=1, label="exact (joint angles)")
+    ax[1].set(xlabel="leg angle alpha = phi_h - phi_k/2 (deg, trunk frame)", ylabel="alpha the RF map reads (deg)",
+              title=f"{label}: the swing modules' leg angle")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def figure(path: Path, body: Body = DEFAULT) -> None:
     """f_L of each muscle along the human 3 m/s cycle, and the human ankle angle against the model's stops."""
     import matplotlib
@@ -213,9 +355,25 @@ def main(argv=None) -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--fig", type=Path)
     ap.add_argument("--md", type=Path, help="write the markdown tables (`render`) here")
+    ap.add_argument("--model", metavar="RESULT", help="also record RESULT on its course 0 and write its read-outs "
+                    "beside the human cycle's (`model_cycle`) to --model-md / --model-fig / --json")
+    ap.add_argument("--model-md", type=Path)
+    ap.add_argument("--model-fig", type=Path)
     a = ap.parse_args(argv)
     out = dict(facts_identity=facts_identity(), operating_ranges=operating_ranges(), stop_contact=stop_contact(),
                sensor_maps=sensor_maps())
+    out["g06_hip"] = {m: v for m, v in operating_ranges(g06_hip()).items() if m in ("HFL", "GLU", "HAM")}
+    ball = with_ankle_reference(DEFAULT, "ball_line")
+    out["ankle_ball_line"] = dict(stop_contact=stop_contact(ball),
+                                  operating_ranges={m: v for m, v in operating_ranges(ball).items() if m in ("GAS", "SOL", "TA")})
+    if a.model:
+        traj, body = record_runner(a.model)
+        mc = model_cycle(traj, body)
+        if a.model_md:
+            a.model_md.write_text("\n".join(render_model(out, mc, Path(a.model).name)) + "\n")
+        if a.model_fig:
+            model_figure(a.model_fig, mc, Path(a.model).name)
+        out["model_cycle"] = {"result": a.model, **{k: v for k, v in mc.items() if k != "_curves"}}
     print(json.dumps(out, indent=1))
     if a.json:
         checkpoint.write_atomic(a.json, json.dumps(out, indent=1) + "\n")
@@ -245,6 +403,21 @@ def render(audit: dict) -> list[str]:
         "| joint stop | share of the human 3 m/s cycle beyond it | depth deg |", "|---|---|---|"]
     for k, v in audit["stop_contact"].items():
         out.append(f"| {k} | {100 * v['share']:.0f} % | {v['depth_deg']:.1f} |")
+    if "ankle_ball_line" in audit:
+        bl = audit["ankle_ball_line"]
+        out += ["", "Read against the ankle-ball line (`ankle_reference = \"ball_line\"`, every ankle number 26.6° down): "
+                + ", ".join(f"{k}: {100 * v['share']:.0f} % of the human cycle beyond it ({v['depth_deg']:.1f}°)"
+                            for k, v in bl["stop_contact"].items() if k.startswith("ankle"))
+                + "; " + ", ".join(f"{m} f_L < 0.5 for {100 * v['weak_share']:.0f} %" for m, v in bl["operating_ranges"].items())
+                + " (sole: " + ", ".join(f"{m} {100 * audit['operating_ranges'][m]['weak_share']:.0f} %"
+                                         for m in bl["operating_ranges"]) + ")."]
+    if "g06_hip" in audit:
+        out += ["", "| hip MTU on the human cycle | S14 (ours, the paper's): share f_L < 0.5, l_CE/l_opt | "
+                "G06 hip attachments (Geyer & Herr 2010): share f_L < 0.5, l_CE/l_opt |", "|---|---|---|"]
+        for m, g in audit["g06_hip"].items():
+            r = audit["operating_ranges"][m]
+            out.append(f"| {m} | {100 * r['weak_share']:.0f} %, {r['l_min']:.2f} … {r['l_max']:.2f} | "
+                       f"{100 * g['weak_share']:.0f} %, {g['l_min']:.2f} … {g['l_max']:.2f} |")
     out += ["", "| controller length map (facts §5.1) | bias along the human swing, mean (min … max) deg | slope |",
             "|---|---|---|"]
     for k, v in audit["sensor_maps"].items():

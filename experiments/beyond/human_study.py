@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 HUMAN_3MS = {"step_freq": 2.804, "step_length": 1.072, "trunk_lean_deg": 12.214}  # experiments/data, 3 m/s
-ZERO_TERMS = dict(cadence_weight=0.0, lean_weight=0.0, lean_sd_weight=0.0, grf_weight=0.0, limit_weight=0.0)
+ZERO_TERMS = dict(cadence_weight=0.0, lean_weight=0.0, lean_sd_weight=0.0, grf_weight=0.0, limit_weight=0.0,
+                  speed_weight=0.0)
 
 
 def _w_path(p: str) -> Path:
@@ -27,7 +28,7 @@ def _w_path(p: str) -> Path:
 
 
 def score(w_files: list[str], config: str = "human_wide", population: int = 1,
-          ws: list[np.ndarray] | None = None) -> list[dict]:
+          ws: list[np.ndarray] | None = None, plant: dict | None = None) -> list[dict]:
     """One row per w (files, or the arrays `ws` labelled by `w_files`): J (paper Eq. (2), summed over the
     courses as the search scores it), branch, and per-course means of C_E, v_avg, step frequency, step
     length, trunk mean and sd (degrees). Every w is one search of a single batched evaluation (one compile)."""
@@ -37,7 +38,7 @@ def score(w_files: list[str], config: str = "human_wide", population: int = 1,
     from optim import costs, maps
     from optim.search import evaluate_point
 
-    base = cfgmod.override(cfgmod.load(config), **ZERO_TERMS)
+    base = cfgmod.override(cfgmod.load(config), **ZERO_TERMS, **(plant or {}))
     ws = [load_w(_w_path(f)) for f in w_files] if ws is None else ws
     space, _ = runner.w_table()
     specs = [s for _ in ws for s in base.scenario_specs()[0]]
@@ -162,6 +163,8 @@ def main(argv=None) -> None:
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--probe", action="store_true", help="also score one-entry moves of the first w (`PROBES`)")
     ap.add_argument("--md", type=Path, help="write the markdown table here")
+    ap.add_argument("--plant", action="append", default=[], metavar="KEY=VALUE",
+                    help="score on a model variant (a config key: ankle_reference=ball_line, swing_leg_angle=joint)")
     ap.add_argument("--searches", type=Path, help="also write the table of what the given result folders cost here")
     ap.add_argument("--restarts", nargs=2, metavar=("FOLDER", "MD"), help="write FOLDER's restart table to MD")
     a = ap.parse_args(argv)
@@ -169,7 +172,10 @@ def main(argv=None) -> None:
     if a.render:
         render_doc(a.render)
         return
-    rows = probe(a.w[0], a.config) if a.probe else score(a.w, a.config, a.population)
+    plant = dict(kv.split("=", 1) for kv in a.plant)
+    rows = probe(a.w[0], a.config) if a.probe else score(a.w, a.config, a.population, plant=plant)
+    for r in rows if plant else ():
+        r["w"] += " on " + ", ".join(f"{k} = {v}" for k, v in plant.items())
     print("\n".join(table(rows)))
     if a.md:
         checkpoint.write_atomic(a.md, "\n".join(table(rows)) + "\n")
