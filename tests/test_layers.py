@@ -174,3 +174,24 @@ def test_the_checks_see_a_room_cycle_and_a_facade(tmp_path):
         "experiments/store/old.py: a facade (imports project names, defines none)",
         "experiments/runs/run.py:2: from experiments.store.old import read (imported there, not defined)",
         "experiments/runs/run.py:3: old.read (experiments.store.old imports it, does not define it)"]
+
+
+def private_imports(root: Path = ROOT) -> list[str]:
+    """Every `from M import _name` where M or the importer is under experiments/: a name shared between two
+    modules is public (tests import what they check through the public names too)."""
+    mods = _modules(root)
+    bad = []
+    for d in (*PACKAGES, "tests", "benchmarks"):
+        for path in sorted((root / d).rglob("*.py")):
+            for target, name, line in _project_imports(path):
+                if name and name.startswith("_") and target in mods and f"{target}.{name}" not in mods \
+                        and "experiments" in (target.split(".")[0], path.relative_to(root).parts[0]):
+                    bad.append(f"{path.relative_to(root)}:{line}: from {target} import {name}")
+    return bad
+
+
+def test_no_private_name_crosses_a_module_of_experiments(tmp_path):
+    assert private_imports() == []
+    root = _tree(tmp_path, {"experiments/__init__.py": "", "experiments/a.py": "def _f():\n    return 1\n",
+                            "experiments/b.py": "from experiments.a import _f\n"})
+    assert private_imports(root) == ["experiments/b.py:1: from experiments.a import _f"]
