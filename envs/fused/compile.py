@@ -36,14 +36,33 @@ def _namespace(decorate) -> dict:
 
 
 def _source_hash() -> str:
-    """A digest of the kernel's sources and numba's version: the cache folder's name, so that a cached
-    kernel is never one of other sources (numba itself re-checks only the file a function is in)."""
+    """A digest of the kernel as this process compiles it (every function's code object and every plain
+    constant of the kernel's modules, as imported) and of numba's and Python's versions: the cache
+    folder's name, so that a cached kernel is never one of other sources (numba itself re-checks only the
+    file a function is in). Taken from the imported modules, not the files: a file edited after this
+    process imported it cannot give its digest to the code compiled before."""
     import hashlib
     import importlib
+    import sys
     import numba
-    h = hashlib.sha256(numba.__version__.encode())
+    h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+
+    def code(c):  # bytecode, names and constants (marshal's bytes depend on reference counts)
+        h.update(c.co_code + repr((c.co_names, c.co_varnames)).encode())
+        for x in c.co_consts:
+            code(x) if isinstance(x, types.CodeType) else h.update(repr(x).encode())
     for m in MODULES + ("envs.fused.layout", "envs.fused.compile"):
-        h.update(pathlib.Path(importlib.import_module(m).__file__).read_bytes())
+        mod = importlib.import_module(m)
+        for k, v in sorted(vars(mod).items()):
+            if k.startswith("__"):
+                continue
+            if isinstance(v, types.FunctionType) and v.__module__ == mod.__name__:
+                h.update(k.encode())
+                code(v.__code__)
+            elif isinstance(v, (bool, int, float, str, tuple)):
+                h.update(f"{m}.{k}={v!r}".encode())
+            elif isinstance(v, frozenset):
+                h.update(f"{m}.{k}={sorted(map(repr, v))}".encode())
     return h.hexdigest()[:16]
 
 

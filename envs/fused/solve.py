@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 from envs.fused.body import (
-    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, JB, JC, JJ, MM, MU, ON, PFREE, RR, SL, TERM, UU,
+    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, JB, JC, JJ, MM, MU, ON, PFREE, PITCH, RR, SL, TERM, UU,
     VN, XX, _start, _term)
 from envs.fused.layout import C_G, C_INER, C_MASS, C_SEG, SEG_FCX, SEG_FCZ, SEG_HAT_COM, SEG_L_SH, SEG_L_TH, SEG_SH_COM, SEG_TH_COM
 
@@ -51,6 +51,8 @@ def mass_bias(cf, q, qd, wk):
     """`planar.mass_and_bias`: M (9, 9) into wk[MM], the bias (9,) into wk[BIAS]."""
     for b in range(7):
         _body_chain(cf, q, qd, b, wk)
+        for i in range(9):
+            wk[PITCH + 9 * b + i] = _in_pitch(b, i)
     g = cf[C_G]
     for i in range(9):
         bi = 0.0
@@ -63,7 +65,7 @@ def mass_bias(cf, q, qd, wk):
             for b in range(7):
                 jo = JB + 18 * b
                 mij += cf[C_MASS + b] * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
-                mij += cf[C_INER + b] * _in_pitch(b, i) * _in_pitch(b, j)
+                mij += cf[C_INER + b] * wk[PITCH + 9 * b + i] * wk[PITCH + 9 * b + j]
             wk[MM + 9 * i + j] = mij
             wk[MM + 9 * j + i] = mij
 
@@ -203,16 +205,25 @@ def implicit_step(wk, wi, qvel, h, n_iter):
             for j in range(9):
                 s += wk[JJ + 9 * r + j] * wk[XX + j]
             wk[UU + r] = s
+        changed = False
         for r in range(10):
             ln = wk[AN + r] - wk[BN + r] * wk[UU + r]
-            wi[ON + r] = 1 if (wk[AN + r] > 0.0 and ln > 0.0) else 0
+            on = 1 if (wk[AN + r] > 0.0 and ln > 0.0) else 0
+            changed = changed or on != wi[ON + r]
+            wi[ON + r] = on
         for i in range(4):
             fn_c = wk[AN + i] - wk[BN + i] * wk[UU + i] if wi[ON + i] != 0 else 0.0
             lt = wk[AT + i] - wk[BT + i] * wk[UU + 10 + i]
             if abs(lt) > wk[MU + i] * fn_c:
-                wk[CAP + i] = 1.0 if lt > 0.0 else (-1.0 if lt < 0.0 else 0.0)
+                cap = 1.0 if lt > 0.0 else (-1.0 if lt < 0.0 else 0.0)
             else:
-                wk[CAP + i] = 0.0
+                cap = 0.0
+            changed = changed or cap != wk[CAP + i]
+            wk[CAP + i] = cap
+        # the same modes as this round's solve: every further round repeats it exactly (a fixed point of
+        # the active-set map), so stopping here gives the n_iter rounds' result bit for bit
+        if not changed:
+            break
     for r in range(10):
         wk[FN + r] = max(wk[FF + r], 0.0)
     for i in range(4):
