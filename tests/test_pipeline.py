@@ -59,6 +59,7 @@ def test_the_cpu_budget_searches_on_the_fused_kernel_where_the_plant_allows_and_
     k_cpu, k_paper = (config.validate(tomllib.loads(stages.stage_config_text(pipe, pipe.stage("K"), b, inputs)), "K")
                       for b in ("cpu", "paper"))
     assert k_cpu.init.K.endswith("experiments/seeds/K_mix.json") and k_cpu.init.w_sweep is None
+    assert (k_cpu.sigma0, k_paper.sigma0) == (0.005, config.load("K_search").sigma0)  # a smaller step from inside success
     assert k_paper.init.w_sweep == stages.rel(inputs["w_sweep"]) and k_paper.init.K is None
     k = config.load("K_search").model_dump(mode="json")
     assert config.on_step(k, "fused")["backend"] == "fused" and config.on_step(config.on_step(k, "fused"), "jax") == k

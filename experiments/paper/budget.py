@@ -42,6 +42,8 @@ def apply_budget(cfg: dict, budget_name: str, budget: Mapping[str, Any], stage_s
         out["population"] = int(sizes["population"])
     if "generations" in sizes and not evaluation:
         out["generations"] = int(sizes["generations"])
+    if "sigma0" in sizes and budget_name != "smoke":  # the stage's own step size at this budget (its start's)
+        out["sigma0"] = float(sizes["sigma0"])
     if "step" in budget:  # the budget's implementation of the step, where the stage's plant allows it
         from experiments.configs import config as config_mod
         out = config_mod.on_step(out, str(budget["step"]))

@@ -13,7 +13,7 @@ PIPELINE_FILE = Path(__file__).resolve().parent / "pipeline.toml"
 REPO = Path(__file__).resolve().parents[2]
 BUDGETS = ("smoke", "cpu", "paper")
 KINDS = ("run", "speedmap", "figures", "robustness")
-RUN_KEYS = ("population", "generations", "max_minutes")
+RUN_KEYS = ("population", "generations", "max_minutes", "sigma0")
 
 
 class PipelineError(ValueError):
