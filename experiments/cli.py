@@ -124,7 +124,8 @@ def parser() -> argparse.ArgumentParser:
     rec = pl.add_mutually_exclusive_group()
     rec.add_argument("--record", action="store_true", help="record trajectory.npz again even if it is current")
     rec.add_argument("--no-record", action="store_true", help="never simulate; skip figures without trajectory.npz")
-    pl.add_argument("--t-sim", type=float, help="record this long (s) instead of the config's t_sim")
+    pl.add_argument("--t-sim", type=float, help="record this long (s) instead of the config's t_sim; Fig. 4's K "
+                    "curve runs this long too (default 10 s, v_avg after 4 s; the settle scaled alike)")
     pl.add_argument("--stride", type=int, default=10, help="keep every N-th step when recording (default 10)")
     pl.add_argument("--out", help="write the figures (and a new recording) to this folder instead of the result folder")
     pl.add_argument("--speedmap", metavar="FILE", help="Fig. 4 of a K result: draw K with this speed map "

@@ -322,12 +322,13 @@ def _k_result(tmp_path: Path) -> Path:
     return res
 
 
-def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fitted_to(tmp_path):
+def _kcurve_measures(v_avg, step_len, fell):
+    """Measures of S constant-speed rollouts x 1 seed (arrays (S, 1)), the fields the K curve reads."""
     import jax.numpy as jnp
     from flax import struct
 
     @struct.dataclass
-    class M:  # the measures the K curve reads, S speeds x 1 seed
+    class M:
         fallen: object
         x_fall: object
         t_ds: object
@@ -338,6 +339,14 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
         n_steps: object
         step_len_mean: object
 
+    S = v_avg.shape[0]
+    return M(fallen=jnp.asarray(fell), x_fall=jnp.full((S, 1), 30.0), t_ds=jnp.zeros((S, 1)),
+             v_avg=jnp.asarray(v_avg[..., None]), cost_of_transport=jnp.full((S, 1), 5.0),
+             d_steady=jnp.full((S, 1), 0.2), t_reach=jnp.zeros((S, 1, 1)), n_steps=jnp.full((S, 1), 30),
+             step_len_mean=jnp.asarray(step_len[..., None]))
+
+
+def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fitted_to(tmp_path):
     seen = {}
 
     def rollouts(speeds, cfg):  # stand-in: runs 0.9 v + 0.3 (an S-curve's middle), falls above 4.0
@@ -346,12 +355,7 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
 
         def run(w, dc):
             assert w.shape == (len(speeds), 64) and not np.any(dc)  # Fig. 4a is K alone, no Δc
-            S = len(speeds)
-            fell = v > 4.0
-            return M(fallen=jnp.asarray(fell), x_fall=jnp.full((S, 1), 30.0), t_ds=jnp.zeros((S, 1)),
-                     v_avg=jnp.asarray((0.9 * v + 0.3)[..., None]), cost_of_transport=jnp.full((S, 1), 5.0),
-                     d_steady=jnp.full((S, 1), 0.2), t_reach=jnp.zeros((S, 1, 1)), n_steps=jnp.full((S, 1), 30),
-                     step_len_mean=jnp.asarray((0.3 * v)[..., None]))
+            return _kcurve_measures(0.9 * v + 0.3, 0.3 * v, v > 4.0)
         return run
 
     res = _k_result(tmp_path)
@@ -359,6 +363,9 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
     assert seen == {"speeds": [2.4, 3.0, 4.2], "start_speed": "v_tgt"}  # the result's own start
     assert [r["branch"] for r in kc["K"]] == ["steady", "steady", "fall"] and "K_speedmap" not in kc
     assert (res / results.KCURVE_FILE).is_file()
+    # a K curve of another run length is stale (`plot --t-sim`, the smoke budget): the settle scales alike
+    assert recording.kcurve_fresh(res / results.KCURVE_FILE, res) and recording.kcurve_time(3.0) == (3.0, 1.2)
+    assert not recording.kcurve_fresh(res / results.KCURVE_FILE, res, t_sim=3.0)
     fig = fig4(res, progress=lambda m: None, record=False)  # reads the stored kcurve.json
     lines = _lines(fig)
     np.testing.assert_allclose(lines["fig4a_K"].get_xdata(), [2.4, 3.0])  # the fall is not drawn
@@ -372,6 +379,56 @@ def test_fig4_of_a_k_result_draws_its_policy_curve_beside_the_w_sweep_it_was_fit
     before = recording.source_hash(res), recording.source_hash(res, speedmap=True)
     (res / "speedmap.json").write_text("{}")
     assert recording.source_hash(res) == before[0] and recording.source_hash(res, speedmap=True) != before[1]
+
+
+def test_the_figures_stage_draws_k_with_the_speed_map_of_the_speedmap_stage(tmp_path, monkeypatch):
+    """§III-B's w = K [1, f(v_tgt)]: the pipeline keeps the speed map f in its own stage folder
+    (results/paper/speedmap/), not in K's, so the figures stage hands it to Fig. 4, which runs K ∘ f
+    beside K alone; the K curve goes to the figures folder, and the K folder is left as it was."""
+    import jax
+
+    from experiments.runs import policies, runner
+    from experiments.paper import spec, stages
+    from optim import maps, speedmap
+
+    out = tmp_path
+    res = _k_result(out)  # out/K, with a K whose w changes with the command
+    space, names = runner.w_table()
+    w0 = np.asarray(runner.default_w())
+    w1 = np.asarray(space.from_unit(np.clip(np.asarray(space.to_unit(w0)) + 0.1, 0.0, 1.0)))
+    (res / "best_K.json").write_text(json.dumps(maps.k_to_dict(maps.k_from_w(space, [2.4, 3.6], [w0, w1], 3.0), names)))
+    smap_file = out / "speedmap" / "speedmap.json"
+    speedmap.save(smap_file, speedmap.make([2.0, 3.0, 4.5], [2.3, 3.2, 4.6]))  # f(v) = v + 0.2 ... 0.1
+    calls = []
+
+    def rollouts(speeds, **kw):  # stand-in: keeps the w rows it is asked to run; every command on speed
+        v = np.asarray(speeds, np.float32)[:, None]
+
+        def run(w, dc):
+            calls.append(np.asarray(w))
+            return _kcurve_measures(v, 0.3 * v, np.zeros_like(v, bool))
+        return run, None
+
+    monkeypatch.setattr(policies, "constant_speed_rollouts", rollouts)
+    before = sorted(p.name for p in res.iterdir())
+    pipe = spec.Pipeline(stages=(), budgets={"smoke": {"figures": {"K": [4]}}}, early_stop={}, counting={}, source="t")
+    stage = spec.Stage(name="figures", item="Figs. 3-6", kind="figures")
+    made = stages.run_figures(pipe, stage, "smoke", out, {"K": res, "speedmap": smap_file.parent})
+    assert made == {"figures": {"K": ["fig4"]}}
+    kc = json.loads((out / "figures" / "K" / results.KCURVE_FILE).read_text())
+    v = np.asarray(recording.KCURVE_SPEEDS, np.float32)  # 2.0 ... 4.5 m/s
+    fp = policies.load_policy(res, speedmap=smap_file, use_dc=False)
+    np.testing.assert_allclose(calls[0], np.asarray(jax.vmap(fp.base.w)(v)), rtol=1e-6)  # K alone
+    np.testing.assert_allclose(calls[1], np.asarray(jax.vmap(fp.policy.w)(v)), rtol=1e-6)  # K at f(v)
+    assert np.abs(calls[1] - calls[0]).max() > 1e-3  # f moved the command, so the w rows differ
+    assert [r["v_tgt"] for r in kc["K_speedmap"]] == list(recording.KCURVE_SPEEDS)
+    assert kc["source_hash"] == recording.source_hash(res, speedmap=smap_file)
+    assert sorted(p.name for p in res.iterdir()) == before  # nothing written into the K stage's folder
+    # a speedmap stage that did not converge leaves no speedmap.json: K alone, no red line
+    smap_file.unlink()
+    calls.clear()
+    stages.run_figures(pipe, stage, "smoke", out, {"K": res, "speedmap": smap_file.parent})
+    assert len(calls) == 1 and "K_speedmap" not in json.loads((out / "figures" / "K" / results.KCURVE_FILE).read_text())
 
 
 def test_a_dc_table_records_its_last_strategy_and_names_its_files_when_asked_for_one_policy(tmp_path):

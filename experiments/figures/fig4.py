@@ -50,13 +50,16 @@ def _pooled_w_rows(folders) -> list[dict]:
     return sorted(rows, key=lambda r: r["v_tgt"])
 
 
-def fig4(res: Path, progress: Progress = say, record: bool | None = None):
+def fig4(res: Path, progress: Progress = say, record: bool | None = None, speedmap: str | Path | bool | None = None,
+         kcurve: Path | None = None, t_sim: float | None = None):
     """Paper Fig. 4 of a w result (sweep.json + best_measures.json) or of a K / dc result (its K curve
     and the w results it was fitted to); None if the result has neither.
 
     (a) actual speed v_avg (mean over terrain seeds) vs commanded v_tgt, (b) step length vs v_avg.
     Filled: searches that ended in steady running (branch success / steady); hollow grey: the others.
-    Black: the K policy at constant commands (paper's black line); red: K with the stored speed map.
+    Black: the K policy at constant commands (paper's black line); red: K with its speed map f (`speedmap`:
+    a speedmap.json, False none, None RESULT/speedmap.json if present). kcurve: where the K curve is kept
+    (default RESULT/kcurve.json; `recording.kcurve_for`); t_sim: its runs' length (default 10 s).
     Grey triangles in (b): human preferred step lengths (`HUMAN_STEP_LENGTH`; not the paper's source).
     `fig.fig4_data` holds the w rows plotted, `fig.fig4_k` the K curve (or None).
     """
@@ -66,7 +69,8 @@ def fig4(res: Path, progress: Progress = say, record: bool | None = None):
         cfg = results.read_config(res)
         if cfg.search in ("K", "dc"):
             rows = _pooled_w_rows(pinning.pinned(cfg, res).init.w_sweep)  # the w rows its K started from
-            kc = recording.kcurve_for(res, record=record, progress=progress)
+            kc = recording.kcurve_for(res, record=record, progress=progress, speedmap=speedmap, save_to=kcurve,
+                                      t_sim=t_sim)
     if not rows and kc is None:
         progress("fig4: skipped, the result has no sweep.json + best_measures.json and is no K result with a "
                  "K curve (Fig. 4 needs a w sweep or a K policy)")

@@ -40,10 +40,13 @@ FIGS = (3, 4, 5, 6)
 
 def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | None = None,
                 t_sim: float | None = None, stride: int = recording.DEFAULT_STRIDE,
-                progress: Progress = say, out_dir: str | Path | None = None) -> dict[int, list[Path]]:
+                progress: Progress = say, out_dir: str | Path | None = None,
+                speedmap: str | Path | bool | None = None) -> dict[int, list[Path]]:
     """Make the requested figures of a result folder; {figure number: files written} (skipped ones absent).
 
-    out_dir: where the figures (and a new recording) go; default the result folder itself."""
+    out_dir: where the figures (and a new recording, and Fig. 4's K curve) go; default the result folder
+    itself. speedmap: the speed map f of Fig. 4's K ∘ f (a speedmap.json; None: RESULT/speedmap.json if
+    present; False: none). t_sim: the recording's length, and the K curve's (its settle scaled alike)."""
     res = results.result_dir(result)
     if not res.exists():
         raise FileNotFoundError(f"{res} does not exist")
@@ -57,7 +60,8 @@ def plot_result(result: str | Path, figs: Sequence[int] = FIGS, record: bool | N
         raise ValueError(f"unknown figure(s) {bad}; choose from {list(FIGS)}")
     out: dict[int, list[Path]] = {}
     if 4 in figs:
-        f = fig4(res, progress, record=record)
+        f = fig4(res, progress, record=record, speedmap=speedmap,
+                 kcurve=None if out_dir is None else dest / results.KCURVE_FILE, t_sim=t_sim)
         if f is not None:
             out[4] = save(f, dest, "fig4")
     need = [n for n in figs if n in (3, 5, 6)]
@@ -92,9 +96,11 @@ def cli_plot(args) -> int:
         raise ValueError(f"--figs takes numbers from {list(FIGS)} separated by commas, got {args.figs!r}")
     record = True if args.record else (False if args.no_record else None)
     from experiments.runs import replay
-    for line in replay.plot_plan(args.result, figs, record, args.t_sim):  # before it simulates: what, how long
+    # before it simulates: what, how long
+    for line in replay.plot_plan(args.result, figs, record, args.t_sim, out=args.out, speedmap=args.speedmap):
         say(line)
-    out = plot_result(args.result, figs, record=record, t_sim=args.t_sim, stride=args.stride, out_dir=args.out)
+    out = plot_result(args.result, figs, record=record, t_sim=args.t_sim, stride=args.stride, out_dir=args.out,
+                      speedmap=args.speedmap)
     if not out:
         say("no figure could be made from this result")
     return 0

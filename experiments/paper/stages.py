@@ -231,12 +231,17 @@ def run_speedmap(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inpu
 
 
 def run_figures(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
+    """The budget's figures of each upstream result into OUT/figures/<name>/; a K result's Fig. 4 draws
+    K ∘ f with the speedmap stage's map (none where that stage did not converge)."""
     from experiments.figures import plots
     bud = pipe.budget(budget_name)
+    smap = inputs["speedmap"] / "speedmap.json" if "speedmap" in inputs else None
     made = {}
     for name, figs in bud["figures"].items():
         t0 = time.perf_counter()
-        files = plots.plot_result(inputs[name], figs, t_sim=bud.get("t_sim"), out_dir=out / stage.name / name)
+        k = _kind(inputs[name])[0] == "K"
+        files = plots.plot_result(inputs[name], figs, t_sim=bud.get("t_sim"), out_dir=out / stage.name / name,
+                                  speedmap=(smap if smap is not None and smap.is_file() else False) if k else None)
         _provenance(out / stage.name / name, inputs[name], time.perf_counter() - t0, "jax")  # recordings: JAX
         made[name] = sorted(f"fig{n}" for n in files)
     return {"figures": made}

@@ -23,16 +23,18 @@ FIG3_SPEEDS = (2.4, 3.2, 3.9)  # m/s: the speeds of paper Fig. 3, the default ro
 TRAJ_FIELDS = ("t", "qpos", "qvel", "phi", "tau", "tau_lim", "grf", "grf_peak", "stim", "act", "f_mtu", "vx", "v_step",
                "v_tgt", "phase", "done")
 KCURVE_SPEEDS = tuple(round(2.0 + 0.1 * k, 6) for k in range(26))  # m/s, 2.0 ... 4.5 (the w_sweep range)
-KCURVE_T_SIM, KCURVE_SETTLE = 10.0, 4.0  # s: as the w searches (v_avg over [4, 10] s)
+KCURVE_T_SIM, KCURVE_SETTLE = 10.0, 4.0  # s: as the w searches (v_avg over [4, 10] s); another t_sim scales both
 STEADY_BRANCHES = ("success", "steady")
 
-def source_hash(res: Path, speedmap: bool = False) -> str:
+def source_hash(res: Path, speedmap: bool | str | Path = False) -> str:
     """sha256 over the files a recording depends on: the resolved config and the stored best parameters
-    (and a dc result's fixed K; with `speedmap`, its speed map: what kcurve.json runs, not what a
-    trajectory records). A trajectory.npz or kcurve.json with another hash is stale."""
+    (and a dc result's fixed K; with `speedmap`, the speed map: what kcurve.json runs, not what a
+    trajectory records; True: RESULT/speedmap.json, a path: that file, e.g. the pipeline's speedmap
+    stage). A trajectory.npz or kcurve.json with another hash is stale."""
     res = Path(res)
+    smap = [] if speedmap is False else [res / "speedmap.json" if speedmap is True else Path(speedmap)]
     files = ([res / "config.resolved.json"] + sorted(res.glob("best_w*.json")) + [res / "best_K.json"]
-             + sorted(res.glob("best_dc*.json")) + ([res / "speedmap.json"] if speedmap else []))
+             + sorted(res.glob("best_dc*.json")) + smap)
     try:  # the K the dc result runs on: its pinned copy (experiments.store.pinning), else the config's file
         k = pinning.pinned(results.read_config(res), res).init.K
         if k and any(res.glob("best_dc*.json")):
@@ -206,10 +208,13 @@ def policy_rows(m, v_tgt: Sequence[float], th) -> list[dict]:
 
 
 def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: Callable | None = None,
-                  progress: Progress = say) -> dict:
+                  progress: Progress = say, speedmap: str | Path | bool | None = None,
+                  save_to: Path | None = None, t_sim: float | None = None) -> dict:
     """Run the K policy of a K or dc result at each constant command (without Δc: Fig. 4a is the
     policy's steady speed), on the result's own course (first terrain seed), start speed and backend;
-    with its speed map too if it has one. Writes RESULT/kcurve.json; returns it.
+    with its speed map too: `speedmap` (a speedmap.json, e.g. the pipeline's speedmap stage; False: none),
+    None: RESULT/speedmap.json if there is one. Each run lasts `kcurve_time(t_sim)`. Writes `save_to`
+    (default RESULT/kcurve.json); returns it.
 
     rollouts(speeds, cfg) -> run(w (S, 64), dc (S, 5)) -> Measures (S, n): injected by tests; default
     `experiments.runs.policies.constant_speed_rollouts`."""
@@ -218,14 +223,15 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
 
     from experiments.runs import policies
     from optim import checkpoint, costs
-    fp = policies.load_policy(res, speedmap=None, use_dc=False)
+    fp = policies.load_policy(res, speedmap=speedmap, use_dc=False)
     if fp.kind == "w":
         raise ValueError(f"{res}: a K curve needs a K or dc result")
     cfg = fp.cfg
+    t_run, settle = kcurve_time(t_sim)
     if rollouts is None:
         def rollouts(v, c):
             return policies.constant_speed_rollouts(
-                v, dt=c.dt, t_sim=KCURVE_T_SIM, settle=KCURVE_SETTLE, terrain=c.terrain.kind,
+                v, dt=c.dt, t_sim=t_run, settle=settle, terrain=c.terrain.kind,
                 seeds=c.terrain.seeds[:1], rough_start=c.terrain.rough_start, name="kcurve", backend=c.backend,
                 start_speed=c.start_speed)[0]
     th = cfg.thresholds()
@@ -233,22 +239,43 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
     run = rollouts([float(x) for x in speeds], cfg)
     dc0 = np.zeros((len(speeds), 5), np.float32)
     progress(f"kcurve: running the K policy of {res} at {len(speeds)} constant commands")
-    out = {"source_hash": source_hash(res, speedmap=True), "speeds": [float(x) for x in speeds], "t_sim": KCURVE_T_SIM,
-           "settle": KCURVE_SETTLE, "K": policy_rows(run(np.asarray(jax.vmap(fp.base.w)(v)), dc0), speeds, th)}
+    out = {"source_hash": source_hash(res, speedmap=True if speedmap is None else speedmap),
+           "speeds": [float(x) for x in speeds], "t_sim": t_run,
+           "settle": settle, "K": policy_rows(run(np.asarray(jax.vmap(fp.base.w)(v)), dc0), speeds, th)}
     if fp.smap is not None:
         out["K_speedmap"] = policy_rows(run(np.asarray(jax.vmap(fp.policy.w)(v)), dc0), speeds, th)
-    checkpoint.write_json(res / results.KCURVE_FILE, out)
+    checkpoint.write_json(Path(save_to) if save_to is not None else res / results.KCURVE_FILE, out)
     return out
 
 
-def kcurve_for(res: Path, record: bool | None = None, progress: Progress = say) -> dict | None:
-    """RESULT/kcurve.json if current (record=None), else a new recording; record=False: never record."""
-    path = res / results.KCURVE_FILE
+def kcurve_time(t_sim: float | None = None) -> tuple[float, float]:
+    """(t_sim, settle) of the K curve's runs: KCURVE_T_SIM and KCURVE_SETTLE, or a shorter t_sim with the
+    settle scaled by the same factor (`neuromech plot --t-sim`, the smoke budget's short runs)."""
+    if t_sim is None:
+        return KCURVE_T_SIM, KCURVE_SETTLE
+    return float(t_sim), round(KCURVE_SETTLE * float(t_sim) / KCURVE_T_SIM, 6)
+
+
+def kcurve_fresh(path: Path, res: Path, speedmap: str | Path | bool | None = None, t_sim: float | None = None) -> bool:
+    """Whether the K curve at `path` is the one `record_kcurve` would make now: the result's parameters
+    and speed map (source hash) and the run length."""
+    if not Path(path).is_file():
+        return False
+    d = json.loads(Path(path).read_text())
+    return (d.get("source_hash") == source_hash(res, speedmap=True if speedmap is None else speedmap)
+            and abs(float(d.get("t_sim", KCURVE_T_SIM)) - kcurve_time(t_sim)[0]) < 1e-9)
+
+
+def kcurve_for(res: Path, record: bool | None = None, progress: Progress = say,
+               speedmap: str | Path | bool | None = None, save_to: Path | None = None,
+               t_sim: float | None = None) -> dict | None:
+    """The K curve at `save_to` (default RESULT/kcurve.json) if current (record=None), else a new recording
+    written there; record=False: never record. speedmap, t_sim: as `record_kcurve`."""
+    path = Path(save_to) if save_to is not None else res / results.KCURVE_FILE
     if record is not True and path.is_file():
-        d = json.loads(path.read_text())
-        if d.get("source_hash") == source_hash(res, speedmap=True) or record is False:
-            return d
+        if record is False or kcurve_fresh(path, res, speedmap, t_sim):
+            return json.loads(path.read_text())
         progress(f"{path} is stale; recording again")
     if record is False:
         return None
-    return record_kcurve(res, progress=progress)
+    return record_kcurve(res, progress=progress, speedmap=speedmap, save_to=path, t_sim=t_sim)

@@ -59,7 +59,8 @@ def recording_estimate_s(n_rollouts: int, n_steps: int) -> float:
     return COMPILE_S + n_steps * (STEP_S + STEP_S_MORE * max(0, n_rollouts - 1))
 
 
-def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None = None) -> list[str]:
+def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None = None,
+              out: str | Path | None = None, speedmap: str | Path | None = None) -> list[str]:
     """What `neuromech plot` will do before it does it: the plant it simulates on (and whether it is the
     result's own), and, for each part it will simulate, what and roughly how long; for a stored recording
     it reads instead, the plant it was recorded on (when the recording says)."""
@@ -90,12 +91,10 @@ def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None
             todo.append(f"figs 3/5/6: will record {n} rollout(s) of {cfg.t_sim:g} s ({cfg.n_steps} steps), roughly "
                         f"{recording_estimate_s(n, cfg.n_steps):.0f} s on a 2-core CPU (compile included)")
     if 4 in figs and cfg.search != "w" and record is not False:
-        kc = res / results.KCURVE_FILE
-        fresh = kc.is_file() and record is None and \
-            results.read_json(kc).get("source_hash") == recording.source_hash(res, speedmap=True)
-        if not fresh:
+        kc = (res if out is None else Path(out)) / results.KCURVE_FILE
+        if not (record is None and recording.kcurve_fresh(kc, res, speedmap, t_sim)):
             n = len(recording.KCURVE_SPEEDS)
-            t = recording.KCURVE_T_SIM
+            t = recording.kcurve_time(t_sim)[0]
             todo.append(f"fig 4: will run the K policy at {n} constant commands ({t:g} s each), roughly "
                         f"{recording_estimate_s(n, round(t / cfg.dt)):.0f} s on a 2-core CPU")
     lines = [provenance.statement(res, cfg, "plot simulates"), *todo] if todo else []
