@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """The fused CPU kernel against the JAX step, interleaved: A B A B ... in one process, so that the load
 of a shared machine falls on both alike. Inputs and timing as `bench_step.py` (its `Env.inputs`, each
-call continuing from the last state); medians of --pairs interleaved calls of --steps steps.
+call continuing from the last state); medians of --pairs interleaved calls of --steps steps, in wall time
+and in CPU time of the process (the CPU time moves less with the load of a shared machine).
 
     python benchmarks/fused_ab.py --batches 64,192 --steps 500 --pairs 7 --w results/paper/runner_3ms/best_w.json
 """
@@ -17,6 +18,17 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+
+def _git_head() -> str:
+    """The commit of the kernel's sources, and whether envs/fused has uncommitted changes."""
+    import subprocess
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "envs/fused"], capture_output=True, text=True).stdout
+        return (head or "unknown") + (" + uncommitted envs/fused changes" if dirty.strip() else "")
+    except OSError:
+        return "unknown"
 
 
 def main(argv=None) -> int:
@@ -39,6 +51,7 @@ def main(argv=None) -> int:
     out = {"meta": {"date": B.datetime.datetime.now(B.datetime.timezone.utc).isoformat(timespec="seconds"),
                     "cpu_model": B._cpu_model(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
                     "numba": numba.__version__, "numba_threads": numba.get_num_threads(),
+                    "kernel_source": _git_head(),
                     "loadavg_at_start": B._loadavg(), "steps": a.steps, "pairs": a.pairs,
                     "command": "python benchmarks/fused_ab.py " + " ".join(argv if argv is not None else sys.argv[1:])},
            "rows": []}
@@ -62,15 +75,18 @@ def main(argv=None) -> int:
             run(cf, ci, W, DC, col, *cols, *rows, a.steps)
         jx()
         fz()
-        tj, tf = [], []
+        tj, tf, cj, cf_ = [], [], [], []
         for _ in range(a.pairs):
-            for fn, ts in ((jx, tj), (fz, tf)):
-                t0 = time.perf_counter()
+            for fn, ts, cs in ((jx, tj, cj), (fz, tf, cf_)):
+                t0, c0 = time.perf_counter(), time.process_time()
                 fn()
                 ts.append(time.perf_counter() - t0)
+                cs.append(time.process_time() - c0)  # CPU time of all this process's threads
         n = batch * a.steps
         r = {"batch": batch, "jax_us_per_env_step": statistics.median(tj) / n * 1e6,
              "fused_us_per_env_step": statistics.median(tf) / n * 1e6, "jax_s_all": tj, "fused_s_all": tf,
+             "jax_cpu_us_per_env_step": statistics.median(cj) / n * 1e6,
+             "fused_cpu_us_per_env_step": statistics.median(cf_) / n * 1e6, "jax_cpu_s_all": cj, "fused_cpu_s_all": cf_,
              "jax_frac_done": float(np.mean(np.asarray(box["s"].done))), "fused_frac_done": float(np.mean(rows[1][:, -1] != 0))}
         r["speedup"] = r["jax_us_per_env_step"] / r["fused_us_per_env_step"]
         r["fused_sim_s_per_wall_s"] = 5e-4 / (r["fused_us_per_env_step"] * 1e-6)

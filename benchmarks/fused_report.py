@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Markdown rows of the fused kernel's benchmarks for RESULTS.md, from the committed JSON files
-(`bench_step.py --backend fused ... --out`, `fused_ab.py --out`): generated, not retyped.
+(`bench_step.py --backend fused ... --out`, `fused_ab.py --out`, `fused_profile.py --out`): generated, not retyped.
 
     python benchmarks/fused_report.py benchmarks/data/fused_cpu_2026-12-22.json benchmarks/data/fused_ab_2026-12-22.json
 """
@@ -28,21 +28,44 @@ def bench_rows(d: dict) -> list[str]:
 
 def ab_rows(d: dict) -> list[str]:
     m = d["meta"]
+    src = f", kernel {m['kernel_source']}" if "kernel_source" in m else ""
     out = [f"{m['date']}, {m['cpu_model']} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the start, "
-           f"{m['loadavg_at_end'][0]:.1f} at the end), jax {m['jax']}, numba {m['numba']} ({m['numba_threads']} threads), "
-           f"{m['pairs']} interleaved pairs of {m['steps']}-step calls, medians. Command: `{m['command']}`", "",
-           "| batch | JAX µs per env-step | fused µs per env-step | JAX / fused | fused simulated s / wall s |",
-           "|---|---|---|---|---|"]
+           f"{m['loadavg_at_end'][0]:.1f} at the end), jax {m['jax']}, numba {m['numba']} ({m['numba_threads']} threads){src}, "
+           f"{m['pairs']} interleaved pairs of {m['steps']}-step calls, medians. Command: `{m['command']}`", ""]
+    cpu = all("fused_cpu_us_per_env_step" in r for r in d["rows"])
+    if cpu:
+        out += ["| batch | JAX µs per env-step | fused µs per env-step | JAX / fused | fused simulated s / wall s "
+                "| JAX CPU µs per env-step | fused CPU µs per env-step | JAX / fused, CPU |", "|---|---|---|---|---|---|---|---|"]
+    else:
+        out += ["| batch | JAX µs per env-step | fused µs per env-step | JAX / fused | fused simulated s / wall s |",
+                "|---|---|---|---|---|"]
     for r in d["rows"]:
-        out.append(f"| {r['batch']} | {r['jax_us_per_env_step']:.2f} | {r['fused_us_per_env_step']:.2f} | "
-                   f"{r['speedup']:.2f} | {r['fused_sim_s_per_wall_s']:.1f} |")
+        row = (f"| {r['batch']} | {r['jax_us_per_env_step']:.2f} | {r['fused_us_per_env_step']:.2f} | "
+               f"{r['speedup']:.2f} | {r['fused_sim_s_per_wall_s']:.1f} |")
+        if cpu:
+            row += (f" {r['jax_cpu_us_per_env_step']:.2f} | {r['fused_cpu_us_per_env_step']:.2f} | "
+                    f"{r['jax_cpu_us_per_env_step'] / r['fused_cpu_us_per_env_step']:.2f} |")
+        out.append(row)
+    return out
+
+
+def profile_rows(d: dict) -> list[str]:
+    m = d["meta"]
+    out = [f"{m['date']}, {m['cpu_model']} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the start, "
+           f"{m['loadavg_at_end'][0]:.1f} at the end), numba {m['numba']} ({m['numba_threads']} thread), kernel "
+           f"{m.get('kernel_source', 'unknown')}, batch {m['batch']}, {m['steps']}-step calls, {m['rounds']} interleaved "
+           f"rounds, each part run {m['repeat']} extra times; CPU time. Command: `{m['command']}`", "",
+           f"| part | CPU µs per env-step | share of {d['total_us_per_env_step']:.2f} µs |", "|---|---|---|"]
+    for r in d["rows"]:
+        out.append(f"| {r['part']} | {r['us_per_env_step']:.2f} | {100 * r['frac']:.0f} % |")
     return out
 
 
 def main(paths: list[str]) -> int:
     for p in paths:
         d = json.load(open(p))
-        print("\n".join(ab_rows(d) if "pairs" in d["meta"] else bench_rows(d)))
+        kind = ab_rows if "pairs" in d["meta"] else (profile_rows if "repeat" in d["meta"] else bench_rows)
+        print("\n".join(kind(d)))
         print()
     return 0
 

@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     cf, ci = host.consts(ec)
     ns = fc._namespace(lambda f: numba.njit(f, error_model="numpy"))
     LCE, ACT, LMTU, LDOT, STIMM = (ns[k] for k in ("LCE", "ACT", "LMTU", "LDOT", "STIMM"))
-    adv, n_wk = ns["advance_muscles"], ns["N_WK"]
+    adv, consts, n_wk = ns["advance_muscles"], ns["muscle_consts"], ns["N_WK"]
     MM, RR, AN, BN, AT, BT, MU, JJ = (ns[k] for k in ("MM", "RR", "AN", "BN", "AT", "BT", "MU", "JJ"))
     imp, VN, n_wi = ns["implicit_step"], ns["VN"], ns["N_WI"]
     dt, n_sub = pc.dt, pc.muscle_substeps
@@ -60,6 +60,7 @@ def main(argv=None) -> int:
     def nb_muscles(cf, l_ce, act, stim, l_mtu, l_dot, iters):
         for b in numba.prange(l_ce.shape[0]):
             wk = np.zeros(n_wk)
+            consts(cf, wk)
             for k in range(18):
                 wk[LCE + k] = l_ce[b, k]
                 wk[ACT + k] = act[b, k]

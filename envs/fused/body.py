@@ -36,20 +36,25 @@ BT = _s("BT", 4)
 MU = _s("MU", 4)
 SL = _s("SL", 6)  # stop signs
 ANCH = _s("ANCH", 4)  # latched anchors
-LMTU = _s("LMTU", 18)
-LDOT = _s("LDOT", 18)
-FMTU = _s("FMTU", 18)  # MuscleOut of the last muscle update
-FCE = _s("FCE", 18)
-LCN = _s("LCN", 18)
-VCN = _s("VCN", 18)
-VCE = _s("VCE", 18)
-FSUM = _s("FSUM", 18)
-LCE = _s("LCE", 18)  # muscle state during the substeps
-ACT = _s("ACT", 18)
-MK = _s("MK", 6 * 18)  # per muscle k = 9 leg + m, as (18,) rows: l_opt, 1/l_opt, 1/l_slack, f_max, v_max l_opt, 0.05 l_opt
-MK_LOPT, MK_RLOPT, MK_RLSL, MK_FMAX, MK_SCALE, MK_LMIN = (MK + 18 * i for i in range(6))
-LMS = _s("LMS", 18)  # the substep's MTU length
-MSTIM = _s("MSTIM", 18)  # the stimulations the muscles advance under (at a fixed offset: SIMD needs it)
+# Per-muscle rows k = 9 leg + m hold NL >= 18 lanes: the muscle loops run over all NL (a whole number of
+# 4-wide float64 SIMD vectors, no scalar remainder); lanes 18.. repeat muscles 0.. (`_pad`) and are unused.
+NL = 20
+LMTU = _s("LMTU", NL)
+LDOT = _s("LDOT", NL)
+FMTU = _s("FMTU", NL)  # MuscleOut of the last muscle update
+FCE = _s("FCE", NL)
+LCN = _s("LCN", NL)
+VCN = _s("VCN", NL)
+VCE = _s("VCE", NL)
+FSUM = _s("FSUM", NL)
+LCE = _s("LCE", NL)  # muscle state during the substeps
+ACT = _s("ACT", NL)
+MK = _s("MK", 6 * NL)  # per-muscle constants (`muscle_consts`): l_opt, 1/l_opt, 1/l_slack, f_max, v_max l_opt, 0.05 l_opt
+MK_LOPT, MK_RLOPT, MK_RLSL, MK_FMAX, MK_SCALE, MK_LMIN = (MK + NL * i for i in range(6))
+LMS = _s("LMS", NL)  # the substep's MTU length
+MSTIM = _s("MSTIM", NL)  # the stimulations the muscles advance under (at a fixed offset: SIMD needs it)
+OBL = _s("OBL", NL)  # l_ce and act of a state to observe
+OBA = _s("OBA", NL)
 MM = _s("MM", 81)  # mass matrix
 BIAS = _s("BIAS", 9)
 JB = _s("JB", 126)  # (7 bodies, [x, z], 9) CoM jacobians
@@ -76,6 +81,7 @@ _w = alloc_scratch()
 ON = _w("ON", 10)
 STICK_N = _w("STICK_N", 4)  # latched contact state
 TOUCH_N = _w("TOUCH_N", 4)
+GJNZ = _w("GJNZ", 14)  # 1 where a row of wk[GJ] has a nonzero entry (`envs.fused.solve._solve_modes`)
 
 
 def terrain_height(ter, x):
@@ -313,10 +319,17 @@ def f_se(l, l_mtu, rlsl, reps):
     return x * x if x > 0.0 else 0.0
 
 
+def _pad(wk, off):
+    """Fills the unused lanes 18..NL-1 of the row wk[off:] with muscles 0.. (finite, typical values)."""
+    for k in range(18, NL):
+        wk[off + k] = wk[off + k - 18]
+
+
 def muscle_consts(cf, wk):
-    """The per-muscle constants as (18,) rows in wk[MK:] (`MK_*`), so that the muscle loops run over
-    k = 0..17 on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant."""
-    for k in range(18):
+    """The per-muscle constants as rows of NL lanes in wk[MK:] (`MK_*`), so that the muscle loops run over
+    k on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant. Once per
+    member, before its first step (`envs.fused.loop.rollout_member`)."""
+    for k in range(NL):
         m = k % 9
         lopt = cf[C_MTU + MTU_LOPT * 9 + m]
         wk[MK_LOPT + k] = lopt
@@ -376,16 +389,15 @@ def velocity(l, l_mtu, act, rlopt, rlsl, scale, w, rw, rw2, reps, logc, K, N):
     return inv * scale, dinv * dfv * scale, fse, fl, fv
 
 
-def observe_all(cf, lce_src, act_src, lm_off, wk):
-    """`muscles.observe` of all 18 muscles from l_ce lce_src (18,) m and activations act_src (18,) at the
-    MTU lengths wk[lm_off:] into the MuscleOut slots of wk (FMTU, FCE, LCN, VCN, VCE)."""
-    muscle_consts(cf, wk)
+def observe_all(cf, l_off, a_off, lm_off, wk):
+    """`muscles.observe` of all muscles from l_ce wk[l_off:] m and activations wk[a_off:] at the MTU
+    lengths wk[lm_off:] (rows of NL lanes, padded) into the MuscleOut rows of wk (FMTU, FCE, LCN, VCN, VCE)."""
     w = cf[C_MUS_W]
     rw, rw2, reps = 1.0 / w, 2.0 / w, 1.0 / cf[C_MUS_EPS]
     logc, K, N = cf[C_MUS_LOGC], cf[C_MUS_K], cf[C_MUS_N]
-    for k in range(18):
-        l = lce_src[k]
-        a = act_src[k]
+    for k in range(NL):
+        l = wk[l_off + k]
+        a = wk[a_off + k]
         rlopt = wk[MK_RLOPT + k]
         v, _, fse, fl, fv = velocity(l, wk[lm_off + k], a, rlopt, wk[MK_RLSL + k], wk[MK_SCALE + k],
                                      w, rw, rw2, reps, logc, K, N)
@@ -397,25 +409,38 @@ def observe_all(cf, lce_src, act_src, lm_off, wk):
         wk[VCE + k] = v
 
 
+def observe_state(cf, l_ce, act, wk):
+    """`muscles.observe` of the stored state l_ce (18,) m, act (18,) (float32 rows) at wk[LMTU]."""
+    for k in range(18):
+        wk[OBL + k] = l_ce[k]
+        wk[OBA + k] = act[k]
+    _pad(wk, OBL)
+    _pad(wk, OBA)
+    _pad(wk, LMTU)
+    observe_all(cf, OBL, OBA, LMTU, wk)
+
+
 def advance_muscles(cf, n_sub, h, stim_off, wk):
     """`physics._advance_muscles` (n_sub >= 2) or `muscles.advance` (n_sub = 1) from wk[LCE], wk[ACT]
     under the stimulations wk[stim_off:]: the activation lag exact over h/n, l_ce by the linearly implicit
     Euler step at the MTU length predicted for the substep's end. Leaves the state in wk[LCE], wk[ACT],
-    the last MuscleOut in its slots and the mean tendon force in wk[FSUM]. The substeps are the outer
-    loop and the 18 independent muscles the inner one (SIMD lanes on the CPU)."""
-    muscle_consts(cf, wk)
+    the last MuscleOut in its rows and the mean tendon force in wk[FSUM]. The substeps are the outer
+    loop and the NL lanes of independent muscles the inner one (SIMD on the CPU); `muscle_consts` first."""
     coef = cf[C_ACT_COEF]
     dts = h / n_sub
     w = cf[C_MUS_W]
     rw, rw2, reps = 1.0 / w, 2.0 / w, 1.0 / cf[C_MUS_EPS]
     logc, K, N = cf[C_MUS_LOGC], cf[C_MUS_K], cf[C_MUS_N]
     for k in range(18):
+        wk[MSTIM + k] = wk[stim_off + k]
+    for off in (MSTIM, LCE, ACT, LMTU, LDOT):
+        _pad(wk, off)
+    for k in range(NL):
         wk[FSUM + k] = 0.0
         wk[LMS + k] = wk[LMTU + k]
-        wk[MSTIM + k] = wk[stim_off + k]
     for s in range(n_sub):
         fr = ((s + 1) * h / n_sub) if n_sub > 1 else 0.0
-        for k in range(18):
+        for k in range(NL):
             lm = wk[LMTU + k] + fr * wk[LDOT + k]  # n_sub = 1: fr = 0, the step's end length
             a = wk[ACT + k]
             a = a + (wk[MSTIM + k] - a) * coef
@@ -431,9 +456,9 @@ def advance_muscles(cf, n_sub, h, stim_off, wk):
             wk[ACT + k] = a
             wk[LMS + k] = lm
             wk[FSUM + k] += f_se(l, lm, rlsl, reps) * wk[MK_FMAX + k]  # the substep's tendon force
-    observe_all(cf, wk[LCE:LCE + 18], wk[ACT:ACT + 18], LMS, wk)  # the full law once, after the last substep
+    observe_all(cf, LCE, ACT, LMS, wk)  # the full law once, after the last substep
     rn = 1.0 / n_sub
-    for k in range(18):
+    for k in range(NL):
         wk[FSUM + k] = wk[FSUM + k] * rn
 
 

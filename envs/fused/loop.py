@@ -14,7 +14,7 @@ import numpy as np
 
 from envs.fused.body import (
     ACT, ANCH, FMTU, FN, FSUM, FT, JHX, LCE, LCN, LMTU, P, PHI, PV, RR, SL, STICK_N, TAU, TOUCH_N, VCN, VN,
-    BIAS, advance_muscles, contact_law, inner, joint_torques, limit_law, mtu_geometry, observe_all, points,
+    BIAS, advance_muscles, contact_law, inner, joint_torques, limit_law, mtu_geometry, muscle_consts, observe_state, points,
     terrain_height)
 from envs.fused.solve import build_rows, implicit_step, mass_bias
 from envs.fused.ctrl import SAMPLE, SENS, STIM, STIMM, STN, control, met_power, WK_CTRL, WI_CTRL
@@ -61,7 +61,7 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
     contact_law(cf, ter, sf[S_ANCHOR:S_ANCHOR + 4], si[SI_STICK:SI_STICK + 4], si[SI_TOUCH:SI_TOUCH + 4],
                 sf[S_GRF:S_GRF + 8], wk, wi)
     mtu_geometry(cf, wk)
-    observe_all(cf, sf[S_LCE:S_LCE + 18], sf[S_ACT:S_ACT + 18], LMTU, wk)
+    observe_state(cf, sf[S_LCE:S_LCE + 18], sf[S_ACT:S_ACT + 18], wk)
 
     # the sensor sample, the afferent ring (step._sensor_sample, delay.write / read)
     fz0 = sf[S_GRF + 1] + sf[S_GRF + 3]
@@ -169,6 +169,7 @@ def rollout_member(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si
                    q, v, wk, wi):
     """n_steps closed-loop steps of one member; a member that is (or falls) down stops, its step count
     still advancing as the JAX scan's."""
+    muscle_consts(cf, wk)
     for k in range(n_steps):
         if si[SI_DONE] != 0:
             si[SI_T] += n_steps - k

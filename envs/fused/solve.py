@@ -7,7 +7,8 @@ from __future__ import annotations
 import math
 
 from envs.fused.body import (
-    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, JB, JC, JJ, MM, MU, ON, PFREE, PITCH, RR, SL, TERM, UU,
+    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, GJNZ, JB, JC, JJ, MM, MU, ON, PFREE, PITCH, RR, SL,
+    TERM, UU,
     VN, XX, _start, _term)
 from envs.fused.layout import C_G, C_INER, C_MASS, C_SEG, SEG_FCX, SEG_FCZ, SEG_HAT_COM, SEG_L_SH, SEG_L_TH, SEG_SH_COM, SEG_TH_COM
 
@@ -63,9 +64,12 @@ def mass_bias(cf, q, qd, wk):
         for j in range(i, 9):
             mij = 0.0
             for b in range(7):
-                jo = JB + 18 * b
-                mij += cf[C_MASS + b] * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
-                mij += cf[C_INER + b] * wk[PITCH + 9 * b + i] * wk[PITCH + 9 * b + j]
+                # a body moves with the root slides (i < 2) and the coordinates of its pitch only: the
+                # other columns of its jacobian are exact zeros, and their terms add exactly nothing
+                if (i < 2 or wk[PITCH + 9 * b + i] != 0.0) and (j < 2 or wk[PITCH + 9 * b + j] != 0.0):
+                    jo = JB + 18 * b
+                    mij += cf[C_MASS + b] * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
+                    mij += cf[C_INER + b] * wk[PITCH + 9 * b + i] * wk[PITCH + 9 * b + j]
             wk[MM + 9 * i + j] = mij
             wk[MM + 9 * j + i] = mij
 
@@ -164,6 +168,13 @@ def _solve_modes(wk, wi, h):
         for j in range(9):
             wk[GJ + 9 * (10 + i) + j] += cpl * wk[GJ + 9 * i + j]
         wk[FF + 10 + i] = wk[CC + 10 + i] + cpl * wk[CC + i]
+    # rows whose G J is zero (a mode off, a point in the air) add exactly nothing below: skipped
+    for r in range(14):
+        nz = 0
+        for j in range(9):
+            if wk[GJ + 9 * r + j] != 0.0:
+                nz = 1
+        wi[GJNZ + r] = nz
     for i in range(9):
         bi = wk[PFREE + i]
         for r in range(14):
@@ -175,15 +186,16 @@ def _solve_modes(wk, wi, h):
             wk[AA + 10 * i + j] = wk[MM + 9 * i + j]
         for r in range(14):
             jri = wk[JJ + 9 * r + i]
-            if jri != 0.0:
+            if jri != 0.0 and wi[GJNZ + r] != 0:
                 for j in range(9):
                     wk[AA + 10 * i + j] -= h * jri * wk[GJ + 9 * r + j]
     lu_solve_aug(wk, 9)
     for r in range(14):
-        s = wk[FF + r]
-        for j in range(9):
-            s += wk[GJ + 9 * r + j] * wk[XX + j]
-        wk[FF + r] = s
+        if wi[GJNZ + r] != 0:
+            s = wk[FF + r]
+            for j in range(9):
+                s += wk[GJ + 9 * r + j] * wk[XX + j]
+            wk[FF + r] = s
 
 
 def implicit_step(wk, wi, qvel, h, n_iter):
