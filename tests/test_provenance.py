@@ -183,3 +183,19 @@ def test_the_code_version_without_git_comes_from_neuromech_commit(tmp_path, monk
     assert provenance.code_version() == {"commit": None, "dirty": None}
     monkeypatch.setenv("NEUROMECH_COMMIT", "abc123+dirty")
     assert provenance.code_version() == {"commit": "abc123", "dirty": True, "from": "NEUROMECH_COMMIT"}
+
+
+def test_the_reproduction_table_says_when_a_stage_was_made_from_an_earlier_upstream_file(tmp_path):
+    # table1 pinned the K it ran with (init/pinned.json); a K searched again afterwards is another input
+    from experiments.paper import report
+    k = tmp_path / "K" / "best_K.json"
+    k.parent.mkdir()
+    k.write_text('{"kind": "K", "v": 1}')
+    res = tmp_path / "table1"
+    (res / "init").mkdir(parents=True)
+    import hashlib
+    sha = hashlib.sha256(k.read_bytes()).hexdigest()
+    (res / "init" / "pinned.json").write_text(json.dumps({"K": {"source": str(k), "copy": "K.json", "sha256": sha}}))
+    assert report.changed_inputs(res) == []
+    k.write_text('{"kind": "K", "v": 2}')
+    assert report.changed_inputs(res) == [str(k)]

@@ -47,8 +47,33 @@ def budget_text(res: Path) -> str:
     return f"pop {cfg['population']} × {done} of {cfg['generations']} generations"
 
 
+def changed_inputs(res: Path) -> list[str]:
+    """The [init] files a result pinned (init/pinned.json) that differ now from its copy: it was made from an
+    earlier version of them (e.g. a K searched again after it ran), which its copy in init/ still holds."""
+    import hashlib
+    from experiments.store import provenance as prov
+    f = res / "init" / "pinned.json"
+    if not f.is_file():
+        return []
+    out = []
+    for k, ent in json.loads(f.read_text()).items():
+        if k not in ("w", "K", "dc"):  # one file each (w_sweep names folders)
+            continue
+        src = Path(prov.from_stored(ent["source"]))
+        if src.is_file() and hashlib.sha256(src.read_bytes()).hexdigest() != ent["sha256"]:
+            out.append(ent["source"])
+    return out
+
+
 def provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
-    """(command, machine and wall time, budget) of a stage folder."""
+    """(command, machine and wall time, budget) of a stage folder; the budget cell names an input that
+    changed since the stage ran (`changed_inputs`)."""
+    cmd, mach, bud = _provenance(out, stage, legacy)
+    old = changed_inputs(out / stage)
+    return cmd, mach, bud + "".join(f"; made from an earlier `{p}` (its copy in init/), not rerun since" for p in old)
+
+
+def _provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
     res = out / stage
     sj = res / "stage.json"
     if sj.is_file():
