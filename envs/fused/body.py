@@ -54,6 +54,8 @@ MK_LOPT, MK_RLOPT, MK_RLSL, MK_FMAX, MK_SCALE, MK_LMIN = (MK + NL * i for i in r
 LMS = _s("LMS", NL)  # the substep's MTU length
 MSTIM = _s("MSTIM", NL)  # the stimulations the muscles advance under (at a fixed offset: SIMD needs it)
 OBL = _s("OBL", NL)  # l_ce and act of a state to observe
+RARM = _s("RARM", 54)  # (leg, muscle, joint) moment arms of this step's angles (`mtu_geometry`)
+SREF = _s("SREF", 27)  # (muscle, joint) sin(s (phi_ref - phi_max)), a constant of the length integral
 OBA = _s("OBA", NL)
 MM = _s("MM", 81)  # mass matrix
 BIAS = _s("BIAS", 9)
@@ -77,6 +79,7 @@ VN = _s("VN", 9)  # new qvel
 FN = _s("FN", 10)  # applied one-sided forces
 FT = _s("FT", 4)
 TERM = _s("TERM", 6)  # chain accumulator: px, pz, vx, vz, ax, az
+ANG = _s("ANG", 21)  # (7 segment angles, [cos, sin, rate]): trunk, then per leg thigh, shank, foot (`chain_angles`)
 _w = alloc_scratch()
 ON = _w("ON", 10)
 STICK_N = _w("STICK_N", 4)  # latched contact state
@@ -94,16 +97,31 @@ def terrain_height(ter, x):
 
 
 # ------------------------------------------------------------------ kinematics (skeleton.points, planar)
+def chain_angles(q, qd, wk):
+    """cos, sin and rate of the 7 segment angles (pitch + the first nlev joint angles of a leg) into
+    wk[ANG], once per step: every kinematic chain of the step (`points`, `envs.fused.solve.mass_bias`)
+    reads them from there (the same sums, so the same values as computing them at each use)."""
+    for i in range(7):
+        leg = 0 if i == 0 else (i - 1) // 3
+        nlev = 0 if i == 0 else (i - 1) % 3 + 1
+        a = q[2]
+        ad = qd[2]
+        for k in range(nlev):
+            a += q[3 + 3 * leg + k]
+            ad += qd[3 + 3 * leg + k]
+        wk[ANG + 3 * i] = math.cos(a)
+        wk[ANG + 3 * i + 1] = math.sin(a)
+        wk[ANG + 3 * i + 2] = ad
+
+
 def _term(q, qd, leg, nlev, vx, vz, jac, jo, wk):
     """Adds r = rot(A, (vx, vz)) to the chain accumulator wk[TERM:], A = pitch + the first nlev joint
-    angles of leg; jac[jo + 9 c + i] += dr_c/dq_i (jo < 0: no jacobian). Rotation as `skeleton._rot`."""
-    a = q[2]
-    ad = qd[2]
-    for k in range(nlev):
-        a += q[3 + 3 * leg + k]
-        ad += qd[3 + 3 * leg + k]
-    c = math.cos(a)
-    s = math.sin(a)
+    angles of leg (its cos, sin and rate from `chain_angles`); jac[jo + 9 c + i] += dr_c/dq_i (jo < 0:
+    no jacobian). Rotation as `skeleton._rot`."""
+    i = 0 if nlev == 0 else 1 + 3 * leg + nlev - 1
+    c = wk[ANG + 3 * i]
+    s = wk[ANG + 3 * i + 1]
+    ad = wk[ANG + 3 * i + 2]
     rx = c * vx + s * vz
     rz = -s * vx + c * vz
     wk[TERM] += rx
@@ -151,7 +169,8 @@ def _store_point(wk, i):
 
 def points(cf, q, qd, wk):
     """`skeleton.points` and their velocities into wk[P], wk[PV]; the 4 contact-point jacobians into
-    wk[JC] and the HAT CoM's x row into wk[JHX] (`point_jacobian`, the pullback of a push)."""
+    wk[JC] and the HAT CoM's x row into wk[JHX] (`point_jacobian`, the pullback of a push).
+    `chain_angles` of the same q, qd first."""
     for leg in range(2):
         for pt in range(2):
             i = 2 * leg + pt
@@ -239,15 +258,16 @@ def limit_law(cf, wk):
 
 
 # ------------------------------------------------------------------ muscles (neuromech.muscles)
-def _arm(cf, m, j, phi):
-    """Moment arm r (m) and the length integral of muscle m (0..8) at joint j (`muscles._arm_and_dl`)."""
+def _arm(cf, m, j, phi, wk):
+    """Moment arm r (m) and the length integral of muscle m (0..8) at joint j (`muscles._arm_and_dl`);
+    sin(s (phi_ref - phi_max)) from wk[SREF] (`muscle_consts`)."""
     o = 3 * m + j
     rmax = cf[C_MTU_RMAX + o]
     s = cf[C_MTU_S + o]
     if s != 0.0:
         pm = cf[C_MTU_PMAX + o]
         r = rmax * math.cos(s * (phi - pm))
-        integ = (rmax / s) * (math.sin(s * (phi - pm)) - math.sin(s * (cf[C_MTU_PREF + o] - pm)))
+        integ = (rmax / s) * (math.sin(s * (phi - pm)) - wk[SREF + o])
     else:
         r = rmax
         integ = rmax * (phi - cf[C_MTU_PREF + o])
@@ -256,7 +276,7 @@ def _arm(cf, m, j, phi):
 
 def mtu_geometry(cf, wk):
     """l_MTU (2, 9) m into wk[LMTU] and its rate along the joint rates into wk[LDOT] (`mtu_length` and
-    its jvp: d l / d phi = -a rho r); the muscles' joint torques need r again, see `joint_torques`."""
+    its jvp: d l / d phi = -a rho r); the moment arms into wk[RARM] for `joint_torques` (same angles)."""
     for leg in range(2):
         for m in range(9):
             lm = cf[C_MTU + MTU_LOPT * 9 + m] + cf[C_MTU + MTU_LSLACK * 9 + m]
@@ -266,7 +286,8 @@ def mtu_geometry(cf, wk):
                 o = 3 * m + j
                 a = cf[C_MTU_A + o]
                 if a != 0.0:
-                    r, integ = _arm(cf, m, j, wk[PHI + 3 * leg + j])
+                    r, integ = _arm(cf, m, j, wk[PHI + 3 * leg + j], wk)
+                    wk[RARM + 27 * leg + o] = r
                     dl += -a * cf[C_MTU_RHO + o] * integ
                     ld += -a * cf[C_MTU_RHO + o] * r * wk[RATE + 3 * leg + j]
             wk[LMTU + 9 * leg + m] = lm + dl
@@ -274,15 +295,15 @@ def mtu_geometry(cf, wk):
 
 
 def joint_torques(cf, f_off, wk):
-    """`muscles.joint_torques` of the forces wk[f_off:] (2, 9) into wk[TAU] (2, 3) N m."""
+    """`muscles.joint_torques` of the forces wk[f_off:] (2, 9) into wk[TAU] (2, 3) N m, with the moment
+    arms of `mtu_geometry` (the same angles wk[PHI])."""
     for leg in range(2):
         for j in range(3):
             t = 0.0
             for m in range(9):
                 a = cf[C_MTU_A + 3 * m + j]
                 if a != 0.0:
-                    r, _ = _arm(cf, m, j, wk[PHI + 3 * leg + j])
-                    t += a * r * wk[f_off + 9 * leg + m]
+                    t += a * wk[RARM + 27 * leg + 3 * m + j] * wk[f_off + 9 * leg + m]
             wk[TAU + 3 * leg + j] = t
 
 
@@ -327,8 +348,8 @@ def _pad(wk, off):
 
 def muscle_consts(cf, wk):
     """The per-muscle constants as rows of NL lanes in wk[MK:] (`MK_*`), so that the muscle loops run over
-    k on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant. Once per
-    member, before its first step (`envs.fused.loop.rollout_member`)."""
+    k on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant, and the
+    geometry's constant wk[SREF]. Once per member, before its first step (`envs.fused.loop.rollout_member`)."""
     for k in range(NL):
         m = k % 9
         lopt = cf[C_MTU + MTU_LOPT * 9 + m]
@@ -338,6 +359,9 @@ def muscle_consts(cf, wk):
         wk[MK_FMAX + k] = cf[C_MTU + MTU_FMAX * 9 + m]
         wk[MK_SCALE + k] = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
         wk[MK_LMIN + k] = 0.05 * lopt
+    for o in range(27):
+        s = cf[C_MTU_S + o]
+        wk[SREF + o] = math.sin(s * (cf[C_MTU_PREF + o] - cf[C_MTU_PMAX + o])) if s != 0.0 else 0.0
 
 
 def velocity(l, l_mtu, act, rlopt, rlsl, scale, w, rw, rw2, reps, logc, K, N):

@@ -14,8 +14,8 @@ import numpy as np
 
 from envs.fused.body import (
     ACT, ANCH, FMTU, FN, FSUM, FT, JHX, LCE, LCN, LMTU, P, PHI, PV, RR, SL, STICK_N, TAU, TOUCH_N, VCN, VN,
-    BIAS, advance_muscles, contact_law, inner, joint_torques, limit_law, mtu_geometry, muscle_consts, observe_state, points,
-    terrain_height)
+    BIAS, advance_muscles, chain_angles, contact_law, inner, joint_torques, limit_law, mtu_geometry, muscle_consts,
+    observe_state, points, terrain_height)
 from envs.fused.solve import build_rows, implicit_step, mass_bias
 from envs.fused.ctrl import SAMPLE, SENS, STIM, STIMM, STN, control, met_power, WK_CTRL, WI_CTRL
 from envs.fused.layout import (
@@ -56,6 +56,7 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
         v[i] = sf[S_V + i]
 
     # sense at s_t (physics.sense)
+    chain_angles(q, v, wk)  # for points and mass_bias (the same q, v)
     points(cf, q, v, wk)
     inner(q, v, wk)
     contact_law(cf, ter, sf[S_ANCHOR:S_ANCHOR + 4], si[SI_STICK:SI_STICK + 4], si[SI_TOUCH:SI_TOUCH + 4],

@@ -49,7 +49,8 @@ def _in_pitch(b, i):
 
 
 def mass_bias(cf, q, qd, wk):
-    """`planar.mass_and_bias`: M (9, 9) into wk[MM], the bias (9,) into wk[BIAS]."""
+    """`planar.mass_and_bias`: M (9, 9) into wk[MM], the bias (9,) into wk[BIAS] (`body.chain_angles` of
+    the same q, qd first)."""
     for b in range(7):
         _body_chain(cf, q, qd, b, wk)
         for i in range(9):
