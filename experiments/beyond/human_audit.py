@@ -212,6 +212,9 @@ def record_runner(folder: str = "results/paper/runner_3ms", seed: int = 0, t_end
         kw.get("body", DEFAULT)
 
 
+PAST_20 = "past the facts' 20 deg dorsiflexion"  # a model_cycle stance_on_stop key
+
+
 def model_cycle(traj, body: Body = DEFAULT, t0: float = 4.0) -> dict:
     """What the human-cycle read-outs are on a recorded MODEL gait (both legs, samples from t0 s): each MTU's
     l_CE/l_opt range (tendon stretched by the recorded F_MTU, facts §2.4), the time share with f_L < 0.5,
@@ -248,7 +251,10 @@ def model_cycle(traj, body: Body = DEFAULT, t0: float = 4.0) -> dict:
     L = body.limits
     pa = phi[..., 2][st]
     out["stance_on_stop"] = {"ankle dorsiflexion": float(np.mean(pa < L.ankle_lo / DEG)) if pa.size else 0.0,
-                             "ankle plantarflexion": float(np.mean(pa > L.ankle_hi / DEG)) if pa.size else 0.0}
+                             "ankle plantarflexion": float(np.mean(pa > L.ankle_hi / DEG)) if pa.size else 0.0,
+                             PAST_20: float(np.mean(pa < DEFAULT.limits.ankle_lo / DEG))
+                             if pa.size else 0.0}
+    out["stance_dorsiflexion_max_deg"] = float(90.0 - pa.min()) if pa.size else float("nan")
     cc = CtrlConsts.from_body(body, 5e-4)
     g = lambda x: float(np.asarray(x))  # noqa: E731
     ph, pk = phi[..., 0][swing] * DEG, phi[..., 1][swing] * DEG
@@ -288,7 +294,9 @@ def render_model(human: dict, model: dict, label: str) -> list[str]:
                    f"{model['joints'][k]['max']:.0f} |")
     out += ["", f"Share of {label}'s stance on the ankle dorsiflexion stop: "
             f"{100 * model['stance_on_stop']['ankle dorsiflexion']:.0f} %, on the plantarflexion stop: "
-            f"{100 * model['stance_on_stop']['ankle plantarflexion']:.0f} %.", "",
+            f"{100 * model['stance_on_stop']['ankle plantarflexion']:.0f} %; its stance dorsiflexes up to "
+            f"{model['stance_dorsiflexion_max_deg']:.1f}° (past the facts' 20° for "
+            f"{100 * model['stance_on_stop'][PAST_20]:.0f} % of it).", "",
             f"| controller length map (facts §5.1) | along the human swing: bias mean (min … max) deg, slope | "
             f"along {label}'s swing |", "|---|---|---|"]
     for k, v in model["sensor_maps"].items():

@@ -154,6 +154,15 @@ def render_doc(doc: Path) -> None:
     checkpoint.write_atomic(doc, pat.sub(lambda m: m.group(1) + (root / m.group(2)).read_text() + m.group(3), text))
 
 
+def _value(text: str):
+    """A --plant value: a JSON number or boolean as such, anything else as the string."""
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError:
+        return text
+    return v if isinstance(v, (int, float, bool)) else text
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("w", nargs="*", help="w JSON files or result folders (their best_w.json)")
@@ -163,6 +172,8 @@ def main(argv=None) -> None:
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--probe", action="store_true", help="also score one-entry moves of the first w (`PROBES`)")
     ap.add_argument("--md", type=Path, help="write the markdown table here")
+    ap.add_argument("--table-from", nargs="+", type=Path, metavar="JSON",
+                    help="only write the table (--md) of rows stored by earlier --json runs, in order, and stop")
     ap.add_argument("--plant", action="append", default=[], metavar="KEY=VALUE",
                     help="score on a model variant (a config key: ankle_reference=ball_line, swing_leg_angle=joint)")
     ap.add_argument("--searches", type=Path, help="also write the table of what the given result folders cost here")
@@ -172,7 +183,14 @@ def main(argv=None) -> None:
     if a.render:
         render_doc(a.render)
         return
-    plant = dict(kv.split("=", 1) for kv in a.plant)
+    if a.table_from:
+        from optim import checkpoint
+        rows = [r for f in a.table_from for r in json.loads(f.read_text())]
+        print("\n".join(table(rows)))
+        if a.md:
+            checkpoint.write_atomic(a.md, "\n".join(table(rows)) + "\n")
+        return
+    plant = {k: _value(v) for k, v in (kv.split("=", 1) for kv in a.plant)}
     rows = probe(a.w[0], a.config) if a.probe else score(a.w, a.config, a.population, plant=plant)
     for r in rows if plant else ():
         r["w"] += " on " + ", ".join(f"{k} = {v}" for k, v in plant.items())
