@@ -136,30 +136,64 @@ def test_the_committed_reproduction_table_is_what_the_results_give():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("NEUROMECH_PIPELINE_SMOKE"),
-                    reason="about 20 min on the shared 2-core CPU (2026-12-22): set NEUROMECH_PIPELINE_SMOKE=1")
 def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_path):
+    """`neuromech reproduce --budget smoke`: the whole chain, each stage from the folders of the stages before
+    it, on tiny budgets (a test of the chain, not a result: no number of it is asserted). On the fused kernel
+    (compiled once, shared with tests/test_fused.py through .numba_cache) it took 136 s of CPU on the 2-core
+    machine (2026-12-22), most of it JAX compiles: the sweep's recording, each stage's generation and reset."""
     out = tmp_path / "paper"
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"))
     r = subprocess.run([sys.executable, "-m", "experiments.cli", "reproduce", "--budget", "smoke", "--out", str(out)],
                        cwd=ROOT, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
+    _check_smoke_chain(out)
+
+
+def _check_smoke_chain(out: Path) -> None:
+    """What the chain guarantees of the folders a `reproduce --budget smoke --out OUT` left."""
     pipe = spec.load()
+    bud = pipe.budget("smoke")
     for st in pipe.stages:
         d = json.loads((out / st.name / stages.STAGE_FILE).read_text())
         assert d["status"] == "done" and d["budget"] == "smoke", st.name
         assert {k: v["path"] for k, v in d["inputs"].items()} == dict(st.inputs), st.name
-        pinned = out / st.name / "init" / "pinned.json"
+        # what it read is what its upstream stage left: no later stage wrote into a folder it read
+        for k, v in d["inputs"].items():
+            assert v["sha256"] == stages.sha256(out / v["path"]), (st.name, k)
+        if st.kind == "run":
+            cfg = json.loads((out / st.name / "config.resolved.json").read_text())
+            assert cfg["backend"] == "fused", st.name  # the budget's step: the kernel runs every stage's plant
+            assert (out / st.name / "provenance.json").is_file(), st.name
         if st.kind == "run" and st.inputs:  # the run copied its [init] from the stage before
-            pins = json.loads(pinned.read_text())
+            pins = json.loads((out / st.name / "init" / "pinned.json").read_text())
             for k, p in st.inputs.items():
                 src = pins[k]["source"]
-                assert any(s.rstrip("/").endswith(f"/paper/{p}") for s in ([src] if isinstance(src, str) else src)), st.name
+                assert (out / p).resolve() in [(ROOT / s).resolve() for s in ([src] if isinstance(src, str) else src)], st.name
         if st.kind != "run":  # a tool stage records the plant it simulated on (each upstream's)
-            subs = [out / st.name] if st.kind == "speedmap" else [out / st.name / k for k in st.inputs if k != "speedmap"]
+            names = bud["figures"] if st.kind == "figures" else [k for k in st.inputs if k != "speedmap"]
+            subs = [out / st.name] if st.kind == "speedmap" else [out / st.name / k for k in names]
             assert all((s / "provenance.json").is_file() for s in subs), st.name
+    # the figures stage made the budget's figures of every result it reads, the K curve in its own folder
+    made = json.loads((out / "figures" / stages.STAGE_FILE).read_text())["figures"]
+    assert made == {k: [f"fig{n}" for n in v] for k, v in bud["figures"].items()}
+    kc = json.loads((out / "figures" / "K" / "kcurve.json").read_text())  # in the figures folder, not in K's
+    assert not (out / "K" / "kcurve.json").exists() and kc["backend"] == "fused" and kc["t_sim"] == bud["t_sim"]
+    assert ("K_speedmap" in kc) == (out / "speedmap" / "speedmap.json").is_file()  # K o f where f converged
+    # the robustness stage ran every result it reads on the unseen course
+    rob = json.loads((out / "robustness" / stages.STAGE_FILE).read_text())["robustness"]
+    assert set(rob) == set(pipe.stage("robustness").inputs) - {"speedmap"} and all(n >= 1 for n in rob.values())
+    for name in rob:
+        assert list((out / "robustness" / name).glob("robustness*.json")), name
+    # a second call with --resume finds every stage done and runs nothing
+    said = []
+    assert reproduce.reproduce(reproduce.ReproduceArgs(budget="smoke", out=str(out), resume=True), log=said.append) == 0
+    assert len(said) == len(pipe.stages) and all(m.endswith("skipped") for m in said)
     text = report.render(out, pipe)
-    assert text.count("**smoke**") >= 9 and "not run" not in text.split("## Stages")[1]
+    assert text.count("**smoke**") >= 9
+    assert "| Fig. 3: gait at three speeds" in text  # from the figures stage's fig3_measures.md of the sweep
+    table = text.split("## Stages")[1].split("\n## ")[0]
+    listed = [ln for ln in table.splitlines() if ln.startswith("| ") and "`results/paper/" in ln]
+    assert [ln.split(" | ")[0][2:] for ln in listed] == list(pipe.names()) and all(ln.endswith("| smoke |") for ln in listed)
 
 
 def test_a_speed_counts_only_where_it_holds_on_the_unseen_courses_and_under_every_isa(tmp_path):

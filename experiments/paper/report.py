@@ -216,9 +216,10 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
              "result of that item from before the pipeline, with the budget it really ran at.",
              "- Running it: `neuromech reproduce --budget paper` runs every stage into `results/paper/` (a stage "
              "stopped by its time budget exits 3 and `--resume` continues it, as `neuromech run --max-minutes`); "
-             "`--stage NAME` runs one; `--budget smoke --out DIR` runs the whole chain on tiny budgets "
-             "(`NEUROMECH_PIPELINE_SMOKE=1 pytest tests/test_pipeline.py`; about 20 min on a shared 2-core CPU, one compile "
-             "per stage, so it is not part of `make test`).", "",
+             "`--stage NAME` runs one; `--budget smoke --out DIR` runs the whole chain on tiny budgets, on the fused "
+             "kernel: a test of the chain, not a result, and part of `make test` (`tests/test_pipeline.py`; "
+             "2026-12-22 on the shared 2-core AMD EPYC at load 10: 397 s wall, 136 s of CPU, against 1210 s wall on "
+             "the JAX step, which compiles the step anew for each stage's shapes).", "",
              "| paper item | paper | ours | status | counted | command | machine, wall time, date | budget |",
              "|---|---|---|---|---|---|---|---|"]
     last = None

@@ -240,8 +240,9 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
     dc0 = np.zeros((len(speeds), 5), np.float32)
     progress(f"kcurve: running the K policy of {res} at {len(speeds)} constant commands")
     out = {"source_hash": source_hash(res, speedmap=True if speedmap is None else speedmap),
-           "speeds": [float(x) for x in speeds], "t_sim": t_run,
-           "settle": settle, "K": policy_rows(run(np.asarray(jax.vmap(fp.base.w)(v)), dc0), speeds, th)}
+           "speeds": [float(x) for x in speeds], "t_sim": t_run, "settle": settle,
+           "backend": cfg.backend,  # the result's own: on the fused kernel where the result ran on it
+           "K": policy_rows(run(np.asarray(jax.vmap(fp.base.w)(v)), dc0), speeds, th)}
     if fp.smap is not None:
         out["K_speedmap"] = policy_rows(run(np.asarray(jax.vmap(fp.policy.w)(v)), dc0), speeds, th)
     checkpoint.write_json(Path(save_to) if save_to is not None else res / results.KCURVE_FILE, out)
