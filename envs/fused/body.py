@@ -316,15 +316,19 @@ EXP_FLOOR = -40.0  # exp_neg(x) = exp(max(x, EXP_FLOOR)): f_L below e^-40 = 4e-1
 
 def exp_neg(x):
     """exp(x) for x <= 0 in plain arithmetic (a loop of these becomes SIMD code; a libm call does not):
-    exp(x / 64) by its Taylor series to degree 14, squared six times; relative error below 1e-13 on
-    [EXP_FLOOR, 0]. Used for the force-length factor f_L = exp(ln c |u|^3): where |u|^3 ln c < -40 the
-    muscle is beyond 3 widths from l_opt, f_PE >= 9 dominates A f_L + f_PE by 1e18, and f_L's own
-    terms (A f_L f_V F_max) are below 1e-14 N."""
+    exp(x / 64) by its Taylor series to degree 14 (in Estrin's form: a short dependency chain), squared
+    six times; relative error below 1e-13 on [EXP_FLOOR, 0]. Used for the force-length factor
+    f_L = exp(ln c |u|^3): where |u|^3 ln c < -40 the muscle is beyond 3 widths from l_opt, f_PE >= 9
+    dominates A f_L + f_PE by 1e18, and f_L's own terms (A f_L f_V F_max) are below 1e-14 N."""
     y = max(x, EXP_FLOOR) * (1.0 / 64.0)
-    p = 1.0 + y * (1.0 + y * (1.0 / 2.0 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (
-        1.0 / 720.0 + y * (1.0 / 5040.0 + y * (1.0 / 40320.0 + y * (1.0 / 362880.0 + y * (
-            1.0 / 3628800.0 + y * (1.0 / 39916800.0 + y * (1.0 / 479001600.0 + y * (
-                1.0 / 6227020800.0 + y * (1.0 / 87178291200.0))))))))))))))
+    y2 = y * y
+    y4 = y2 * y2
+    y8 = y4 * y4
+    q0 = (1.0 + y) + (1.0 / 2.0 + y * (1.0 / 6.0)) * y2
+    q1 = (1.0 / 24.0 + y * (1.0 / 120.0)) + (1.0 / 720.0 + y * (1.0 / 5040.0)) * y2
+    q2 = (1.0 / 40320.0 + y * (1.0 / 362880.0)) + (1.0 / 3628800.0 + y * (1.0 / 39916800.0)) * y2
+    q3 = (1.0 / 479001600.0 + y * (1.0 / 6227020800.0)) + (1.0 / 87178291200.0) * y2
+    p = (q0 + q1 * y4) + (q2 + q3 * y4) * y8
     p = p * p
     p = p * p
     p = p * p

@@ -232,10 +232,10 @@ def met_power(cf, ci, wk):
             total += act_heat + maint + 0.25 * wk[FMTU + k] * v_sh + wk[FCE + k] * v_sh
             continue
         ft_pct = 100.0 * ft
-        uu = abs((lcn - 1.0) / cf[C_W_MET])
-        f_iso = math.exp(cf[C_LOGC_MET] * uu * uu * uu)
-        v = wk[VCN + k]
         long = lcn > 1.0
+        uu = abs((lcn - 1.0) / cf[C_W_MET])
+        f_iso = math.exp(cf[C_LOGC_MET] * uu * uu * uu) if long else 1.0  # read only where long
+        v = wk[VCN + k]
         a_mix = u if u > a else 0.5 * (u + a)
         h_am = 1.28 * ft_pct + 25.0
         a06 = max(a_mix, 0.0) ** 0.6

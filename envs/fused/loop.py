@@ -32,8 +32,10 @@ N_WI = WI_CTRL
 N_ITER = 4  # implicit.N_ITER (checked in `envs.fused.host`)
 
 
-def _ring_row(t, d, n):
-    r = (t - d) % n
+def _ring_row(r0, d, n):
+    """The ring row of step t - d, (t - d) mod n, from r0 = t mod n, for 0 <= d <= n (`delay.read`:
+    every delay is below the ring's length): one subtraction instead of a modulo per signal."""
+    r = r0 - d
     return r + n if r < 0 else r
 
 
@@ -83,21 +85,21 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
         wk[SAMPLE + 64 + leg] = q[0] - wk[P + 2 * (5 + leg)]
         wk[SAMPLE + 66 + leg] = v[0] - wk[PV + 2 * (5 + leg)]
     n_aff = ci[I_N_AFF]
-    row = _ring_row(t, 0, n_aff)
+    row = t % n_aff
     for i in range(N_SIG):
         ra[row * N_SIG + i] = wk[SAMPLE + i]
     for i in range(N_SIG):
-        wk[SENS + i] = ra[_ring_row(t, ci[I_AFF + i], n_aff) * N_SIG + i]
+        wk[SENS + i] = ra[_ring_row(row, ci[I_AFF + i], n_aff) * N_SIG + i]
 
     # the controller with C4/C5, the efferent ring
     dv = vt[seg] - mf[M_V_STEP]
     control(cf, w, dc[3] * dv, dc[4] * dv, si, wk, wi)
     n_eff = ci[I_N_EFF]
-    row = _ring_row(t, 0, n_eff)
+    row = t % n_eff
     for k in range(18):
         re[row * 18 + k] = wk[STIM + k]
     for k in range(18):
-        wk[STIMM + k] = re[_ring_row(t, ci[I_EFF + k], n_eff) * 18 + k]
+        wk[STIMM + k] = re[_ring_row(row, ci[I_EFF + k], n_eff) * 18 + k]
 
     # C1-C3 torques and the push at the HAT CoM
     for leg in range(2):
