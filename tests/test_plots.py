@@ -200,6 +200,11 @@ def test_plot_out_writes_the_figures_elsewhere_and_leaves_the_result_folder_alon
     assert cli.main(["plot", str(res), "--figs", "3", "--no-record", "--out", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / "fig3.png").is_file() and (tmp_path / "figs" / "fig3.svg").is_file()
     assert sorted(p.name for p in res.iterdir()) == before
+    # a recording in the --out folder is read from there (the pipeline's figures folder, made once)
+    (res / results.TRAJ_FILE).rename(tmp_path / "figs" / results.TRAJ_FILE)
+    (tmp_path / "figs" / "fig3.png").unlink()
+    assert cli.main(["plot", str(res), "--figs", "3", "--no-record", "--out", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "fig3.png").is_file() and not (res / results.TRAJ_FILE).exists()
 
 
 def test_plot_skips_figures_without_data_and_exits_0(tmp_path, capsys):

@@ -175,9 +175,10 @@ def trajectory_for(res: Path, record: bool | None = None, t_sim: float | None = 
 
     record=None: record if the file is missing or stale (its source hash differs from the result's);
     True: always record; False: never (None if there is no file). save_to: where a new recording is
-    written (default RESULT/trajectory.npz).
+    written (default RESULT/trajectory.npz), and the stored one read first where it exists (a figures folder
+    of its own, `plot --out`).
     """
-    path = res / results.TRAJ_FILE
+    path = Path(save_to) if save_to is not None and Path(save_to).is_file() else res / results.TRAJ_FILE
     if record is not True and path.is_file():
         d = results.load_trajectory(path)
         stored = results.meta_of(d).get("source_hash")

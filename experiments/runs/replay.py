@@ -74,7 +74,8 @@ def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None
     if t_sim is not None:
         cfg = config_mod.override(cfg, t_sim=t_sim)
     todo, read = [], []
-    traj = res / results.TRAJ_FILE
+    traj = Path(out) / results.TRAJ_FILE if out is not None and (Path(out) / results.TRAJ_FILE).is_file() \
+        else res / results.TRAJ_FILE  # what `plot_result` reads (`recording.trajectory_for`)
     if any(f in figs for f in (3, 5, 6)) and record is False and traj.is_file():
         read.append(traj)
     if any(f in figs for f in (3, 5, 6)) and record is not False:
