@@ -150,15 +150,15 @@ def cmd_speedmap(args) -> int:
         c = policies.load_policy(res, speedmap=False, use_dc=False).cfg
         terrain, seeds = c.terrain.kind, tuple(c.terrain.seeds[:1])
     from experiments.store import provenance, results
-    say(provenance.statement(res, _on_step(results.read_config(res), args.step), "speedmap runs"))
+    here = _on_step(results.read_config(res), args.step)  # the plant the calibration runs on
+    say(provenance.statement(res, here, "speedmap runs"))
     ev, fp = policies.env_speed_evaluator(res, targets, t_sim=args.t_sim, settle=args.settle, terrain=terrain,
                                           seeds=seeds, use_dc=args.use_dc, accept=args.accept, log=say,
                                           step=args.step)
     f0 = sm.load(args.f0) if args.f0 else None
     cal = sm.calibrate(ev, targets, tol=args.tol, max_evals=args.max_evals, f0=f0, log=say)
     meta = {"result": str(res), "converged": cal.converged, "tol": cal.tol, "terrain": terrain, "seeds": list(seeds),
-            "step": config_mod.step_of(config_mod.on_step({"backend": fp.cfg.backend, "substeps": fp.cfg.substeps},
-                                                          args.step)),
+            "step": config_mod.step_of({"backend": here.backend}),
             "accept": args.accept, "f0": args.f0,
             "max_abs_error": cal.iterations[cal.best].max_abs_error, "t_sim": args.t_sim, "settle": args.settle}
     # only a converged map becomes RESULT/speedmap.json, which robustness picks up by default

@@ -225,7 +225,8 @@ def describe(p: dict) -> str:
         dev += f" ({d['isa']})"
     contact, dots = p.get("contact", "?"), p.get("dot_precision", "?")
     return (f"dt {1e3 * p['dt']:g} ms, substeps {p['substeps']}, muscle_substeps {p['muscle_substeps']}, "
-            f"{p['backend']} skeleton, {p.get('step', 'jax')} step, {SHORT.get(contact, contact)}, "
+            f"{'planar' if p['backend'] == 'fused' else p['backend']} skeleton, {p.get('step', 'jax')} step, "
+            f"{SHORT.get(contact, contact)}, "
             f"{SHORT.get(dots, dots)}, on {dev}")
 
 
