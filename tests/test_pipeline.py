@@ -138,9 +138,9 @@ def test_the_committed_reproduction_table_is_what_the_results_give():
 @pytest.mark.slow
 def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_path):
     """`neuromech reproduce --budget smoke`: the whole chain, each stage from the folders of the stages before
-    it, on tiny budgets (a test of the chain, not a result: no number of it is asserted). On the fused kernel
-    (compiled once, shared with tests/test_fused.py through .numba_cache) it took 136 s of CPU on the 2-core
-    machine (2026-12-22), most of it JAX compiles: the sweep's recording, each stage's generation and reset."""
+    it, on tiny budgets (a test of the chain, not a result: no number of it is asserted), on the fused kernel
+    (compiled once, shared with tests/test_fused.py through .numba_cache); where its time goes:
+    benchmarks/data/smoke_chain_2026-12-22.json."""
     out = tmp_path / "paper"
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"))
     r = subprocess.run([sys.executable, "-m", "experiments.cli", "reproduce", "--budget", "smoke", "--out", str(out)],

@@ -217,9 +217,8 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
              "- Running it: `neuromech reproduce --budget paper` runs every stage into `results/paper/` (a stage "
              "stopped by its time budget exits 3 and `--resume` continues it, as `neuromech run --max-minutes`); "
              "`--stage NAME` runs one; `--budget smoke --out DIR` runs the whole chain on tiny budgets, on the fused "
-             "kernel: a test of the chain, not a result, and part of `make test` (`tests/test_pipeline.py`; "
-             "2026-12-22 on the shared 2-core AMD EPYC at load 10: 397 s wall, 136 s of CPU, against 1210 s wall on "
-             "the JAX step, which compiles the step anew for each stage's shapes).", "",
+             "kernel: a test of the chain, not a result, and part of `make test` (`tests/test_pipeline.py`; where "
+             "its time goes, on either step: `benchmarks/data/smoke_chain_2026-12-22.json`).", "",
              "| paper item | paper | ours | status | counted | command | machine, wall time, date | budget |",
              "|---|---|---|---|---|---|---|---|"]
     last = None
