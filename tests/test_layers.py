@@ -176,22 +176,48 @@ def test_the_checks_see_a_room_cycle_and_a_facade(tmp_path):
         "experiments/runs/run.py:3: old.read (experiments.store.old imports it, does not define it)"]
 
 
+def _bound_modules(tree: ast.AST, mods: dict) -> dict[str, str]:
+    """Local name -> the project module it stands for (`from pkg import mod [as m]`, `import pkg.mod as m`)."""
+    bound = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            for a in node.names:
+                if f"{node.module}.{a.name}" in mods:
+                    bound[a.asname or a.name] = f"{node.module}.{a.name}"
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.asname and a.name in mods:
+                    bound[a.asname] = a.name
+    return bound
+
+
 def private_imports(root: Path = ROOT) -> list[str]:
-    """Every `from M import _name` where M or the importer is under experiments/: a name shared between two
-    modules is public (tests import what they check through the public names too)."""
+    """Every `from M import _name`, and every `m._name` with m bound to M, where M or the user is under
+    experiments/: a name shared between two modules is public (tests import what they check through the
+    public names too)."""
     mods = _modules(root)
     bad = []
     for d in (*PACKAGES, "tests", "benchmarks"):
         for path in sorted((root / d).rglob("*.py")):
+            rel = path.relative_to(root)
             for target, name, line in _project_imports(path):
                 if name and name.startswith("_") and target in mods and f"{target}.{name}" not in mods \
-                        and "experiments" in (target.split(".")[0], path.relative_to(root).parts[0]):
-                    bad.append(f"{path.relative_to(root)}:{line}: from {target} import {name}")
+                        and "experiments" in (target.split(".")[0], rel.parts[0]):
+                    bad.append(f"{rel}:{line}: from {target} import {name}")
+            tree = ast.parse(path.read_text(), filename=str(path))
+            bound = _bound_modules(tree, mods)
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
+                        and node.value.id in bound and node.attr.startswith("_") and not node.attr.startswith("__"):
+                    m = bound[node.value.id]
+                    if "experiments" in (m.split(".")[0], rel.parts[0]):
+                        bad.append(f"{rel}:{node.lineno}: {node.value.id}.{node.attr}")
     return bad
 
 
 def test_no_private_name_crosses_a_module_of_experiments(tmp_path):
     assert private_imports() == []
     root = _tree(tmp_path, {"experiments/__init__.py": "", "experiments/a.py": "def _f():\n    return 1\n",
-                            "experiments/b.py": "from experiments.a import _f\n"})
-    assert private_imports(root) == ["experiments/b.py:1: from experiments.a import _f"]
+                            "experiments/b.py": "from experiments.a import _f\n",
+                            "experiments/c.py": "from experiments import a\nX = a._f()\n"})
+    assert private_imports(root) == ["experiments/b.py:1: from experiments.a import _f", "experiments/c.py:2: a._f"]

@@ -47,7 +47,7 @@ def test_a_dc_result_replays_on_the_k_it_started_from_after_the_upstream_k_is_re
     _k_result(tmp_path, 0.5)  # the K search was resumed: its best_K.json moved on
     assert kfile.read_bytes() != (out / "init" / "K.json").read_bytes()
     np.testing.assert_array_equal(_k_of(runner.result_maps(cfg, out)), before)
-    live = _k_of(maps.stack([maps.DcMap.build(runner._base_policy(cfg, *runner.w_table()), ("C5",),
+    live = _k_of(maps.stack([maps.DcMap.build(runner.base_policy(cfg, *runner.w_table()), ("C5",),
                                               maps.dc_from_io(cfg.dc.init))]))
     assert not np.allclose(live, before)  # the live file would have given another policy
 
@@ -101,7 +101,7 @@ def test_a_resumed_run_needs_only_its_own_copy_when_the_upstream_file_is_gone(tm
     cfg = _k_config(tmp_path, f'K = "{kfile}"', search="dc")
     pinning.pin(cfg, tmp_path / "dc")
     man = json.loads((tmp_path / "dc" / "init" / "pinned.json").read_text())
-    assert man["K"]["sha256"] == pinning._sha([tmp_path / "dc" / "init" / "K.json"])  # hashed from the copy
+    assert man["K"]["sha256"] == pinning.sha([tmp_path / "dc" / "init" / "K.json"])  # hashed from the copy
     kfile.unlink()
     said = []
     run_cfg = pinning.pin(cfg, tmp_path / "dc", keep=True, log=said.append)

@@ -107,10 +107,10 @@ def test_a_stage_reading_a_later_stage_is_refused_naming_the_key():
 
 def test_early_stop_needs_a_gain_over_the_patience_window():
     flat = [{"search": 0, "generation": g, "best_so_far": 5.0} for g in range(60)]
-    assert not stages._improved(flat, patience=50, min_delta=0.01)
+    assert not stages.improved(flat, patience=50, min_delta=0.01)
     moving = flat[:-1] + [{"search": 0, "generation": 59, "best_so_far": 4.0}]
-    assert stages._improved(moving, patience=50, min_delta=0.01)
-    assert stages._improved(flat[:30], patience=50, min_delta=0.01)  # too early to judge
+    assert stages.improved(moving, patience=50, min_delta=0.01)
+    assert stages.improved(flat[:30], patience=50, min_delta=0.01)  # too early to judge
 
 
 def test_reproduce_refuses_a_stage_folder_that_exists_and_skips_a_finished_one_on_resume(tmp_path):

@@ -440,7 +440,7 @@ def test_a_dc_table_records_its_last_strategy_and_names_its_files_when_asked_for
     from experiments.configs import config
     from experiments.runs import policies
     cfg = config.load("dc_table")
-    assert [cfg.search_label(i) for i, _ in recording._pick(cfg, None, None)] == ["C5_acc", "C5_dec"]
+    assert [cfg.search_label(i) for i, _ in recording.pick(cfg, None, None)] == ["C5_acc", "C5_dec"]
     k = _k_result(tmp_path)
     res = tmp_path / "tab"
     res.mkdir()

@@ -105,7 +105,7 @@ def stage_config_text(pipe: Pipeline, stage: Stage, budget_name: str, inputs: Ma
     return text
 
 
-def _improved(history: list[dict], patience: int, min_delta: float) -> bool:
+def improved(history: list[dict], patience: int, min_delta: float) -> bool:
     """Whether any search's best-so-far J fell by more than min_delta over the last `patience` generations."""
     by_search: dict[int, dict[int, float]] = {}
     for r in history:
@@ -171,7 +171,7 @@ def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_
         if target >= G:
             break
         hist = results.read_history(dest)
-        if not _improved(hist, int(pipe.early_stop["patience"]), float(pipe.early_stop["min_delta"])):
+        if not improved(hist, int(pipe.early_stop["patience"]), float(pipe.early_stop["min_delta"])):
             log(f"[reproduce] {stage.name}: no best-so-far J improved by more than "
                 f"{pipe.early_stop['min_delta']} over {pipe.early_stop['patience']} generations: early stop at {target}")
             early = True

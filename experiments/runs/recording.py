@@ -48,7 +48,7 @@ def source_hash(res: Path, speedmap: bool | str | Path = False) -> str:
     return h.hexdigest()
 
 
-def _pick(cfg, searches: Sequence[int] | None, speeds: Sequence[float] | None) -> list[tuple[int, int]]:
+def pick(cfg, searches: Sequence[int] | None, speeds: Sequence[float] | None) -> list[tuple[int, int]]:
     """(search i, scenario j) pairs to record: the first terrain seed of every schedule of the chosen
     searches. Default searches: all if at most 3; else, of a w sweep, those nearest to FIG3_SPEEDS, and of
     a dc table (`[dc] separately`), the searches of its last strategy (C5, the paper's Fig. 5)."""
@@ -118,7 +118,7 @@ def record_result(result: str | Path, t_sim: float | None = None, stride: int = 
         cfg = config_mod.override(cfg, t_sim=t_sim)
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
-    pairs = _pick(cfg, searches, speeds)
+    pairs = pick(cfg, searches, speeds)
     specs = cfg.scenario_specs()
     chosen = [specs[i][j] for i, j in pairs]
     n_steps = (cfg.n_steps // stride) * stride

@@ -88,7 +88,7 @@ def plot_plan(result: str | Path, figs, record: bool | None, t_sim: float | None
         if not stale:
             read.append(traj)
         else:
-            n = len(recording._pick(cfg, None, None))
+            n = len(recording.pick(cfg, None, None))
             todo.append(f"figs 3/5/6: will record {n} rollout(s) of {cfg.t_sim:g} s ({cfg.n_steps} steps), roughly "
                         f"{recording_estimate_s(n, cfg.n_steps):.0f} s on a 2-core CPU (compile included)")
     if 4 in figs and cfg.search != "w" and record is not False:

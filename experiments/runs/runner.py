@@ -44,7 +44,7 @@ def default_w() -> np.ndarray:
     return np.asarray(wparams.defaults(), np.float32)
 
 
-def _base_policy(cfg: Config, space: maps.WSpace, names) -> maps.KPolicy:
+def base_policy(cfg: Config, space: maps.WSpace, names) -> maps.KPolicy:
     """The starting K policy of a K search, or the fixed one of a dc search."""
     if cfg.init.K is not None:
         return maps.k_from_dict(read_json(cfg.init.K, "a K policy file"), space, names)
@@ -65,7 +65,7 @@ def build_maps(cfg: Config):
             return maps.stack([maps.WMap.centred(space, near(v)) for v in cfg.speeds])
         w0 = load_w(cfg.init.w) if cfg.init.w is not None else default_w()
         return maps.stack([maps.WMap.centred(space, w0)] * cfg.n_search)
-    policy = _base_policy(cfg, space, names)
+    policy = base_policy(cfg, space, names)
     if cfg.search == "K":
         return maps.stack([maps.KMap.around(policy)])
     dc0 = (maps.dc_from_dict(read_json(cfg.init.dc, "a dc file")) if cfg.init.dc is not None
@@ -99,6 +99,6 @@ def result_maps(cfg: Config, out: Path):
     if cfg.search == "K":
         pol = maps.k_from_dict(read_json(out / results.K_FILE, "a K policy file"), space, names)
         return maps.stack([maps.KMap.around(pol)])
-    pol = _base_policy(pinning.pinned(cfg, out), space, names)  # the K this run started from
+    pol = base_policy(pinning.pinned(cfg, out), space, names)  # the K this run started from
     return maps.stack([maps.DcMap.build(pol, strat, maps.dc_from_dict(read_json(out / results.dc_file(cfg, i), "a dc file")))
                        for i, (strat, _) in enumerate(cfg.dc_groups())])

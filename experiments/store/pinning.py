@@ -29,7 +29,7 @@ MANIFEST = "pinned.json"
 _FILE_KEYS = ("w", "K", "dc")  # init keys that name one JSON file; w_sweep names folders
 
 
-def _sha(paths) -> str:
+def sha(paths) -> str:
     h = hashlib.sha256()
     for p in paths:
         h.update(Path(p).read_bytes())
@@ -117,10 +117,10 @@ def _copy_into(root: Path, live: dict) -> dict:
                     shutil.copyfile(bm, d / bm.name)
                 copies.append(f"w_sweep/{i}")
             man[k] = {"source": [to_stored(x) for x in src] if isinstance(src, tuple) else to_stored(src), "copy": copies,
-                      "sha256": _sha(hashed)}
+                      "sha256": sha(hashed)}
         else:
             shutil.copyfile(files[0], root / f"{k}.json")
-            man[k] = {"source": to_stored(src), "copy": f"{k}.json", "sha256": _sha([root / f"{k}.json"])}
+            man[k] = {"source": to_stored(src), "copy": f"{k}.json", "sha256": sha([root / f"{k}.json"])}
     return man
 
 
@@ -130,7 +130,7 @@ def _report_changes(cfg, out: Path, man: dict, log: Callable[[str], None]) -> No
         try:
             src, files = _live(cfg, "upstream").get(k, (None, []))
             flat = [f for g in files for f in g] if k == "w_sweep" else files
-            if flat and _sha(flat) != ent["sha256"]:
+            if flat and sha(flat) != ent["sha256"]:
                 log(f"init.{k} ({src}) changed since this run started; it goes on from its own copy "
                     f"({out / PIN_DIR})")
         except (ValueError, OSError):
