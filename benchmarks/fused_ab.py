@@ -20,7 +20,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 
-def _git_head() -> str:
+def git_head() -> str:
     """The commit of the kernel's sources, and whether envs/fused has uncommitted changes."""
     import subprocess
     try:
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     out = {"meta": {"date": B.datetime.datetime.now(B.datetime.timezone.utc).isoformat(timespec="seconds"),
                     "cpu_model": B._cpu_model(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
                     "numba": numba.__version__, "numba_threads": numba.get_num_threads(),
-                    "kernel_source": _git_head(),
+                    "kernel_source": git_head(),
                     "loadavg_at_start": B._loadavg(), "steps": a.steps, "pairs": a.pairs,
                     "command": "python benchmarks/fused_ab.py " + " ".join(argv if argv is not None else sys.argv[1:])},
            "rows": []}

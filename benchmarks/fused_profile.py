@@ -32,13 +32,13 @@ PARTS = {
     "kinematics (points, inner angles)": (("points", "inner"), None),
     "contact law": (("contact_law",), None),
     "muscle geometry (l_MTU, rates)": (("mtu_geometry",), None),
-    "muscle observe (sensed forces, 18x)": (("observe_all",), None),
+    "muscle observe at sensing (observe_state)": (("observe_state",), None),
     "reflex controller": (("control",), "si"),
-    "muscles: 8 substeps": (("advance_muscles",), "mus"),
+    "muscles: the substeps (8 in the default plant)": (("advance_muscles",), "mus"),
     "muscle joint torques": (("joint_torques",), None),
     "mass matrix and bias": (("mass_bias",), None),
     "stop law, row jacobians": (("limit_law", "build_rows"), None),
-    "implicit active-set solve (4 rounds + final)": (("implicit_step",), None),
+    "implicit active-set solve (up to 4 rounds + final)": (("implicit_step",), None),
     "metabolic power": (("met_power",), None),
 }
 
@@ -85,7 +85,7 @@ def build():
         mod = importlib.import_module(m)
         py.update({k: v for k, v in vars(mod).items()
                    if isinstance(v, types.FunctionType) and v.__module__ == mod.__name__})
-    ns = fc._namespace(jit)
+    ns = fc.namespace(jit)
     ns.update(SPARE=loop.N_WK, CNT=loop.N_WK + 40, SPARE_I=loop.N_WI, N_WK=loop.N_WK + 64,
               N_WI=loop.N_WI + 64, N_SI=L.N_SI, N_CF=L.N_CF, N_PARTS=len(PARTS))
     for i, (names, restore) in enumerate(PARTS.values()):
@@ -94,16 +94,6 @@ def build():
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(fc.run_cpu.__code__, ns, "run_cpu")
     return numba.njit(f, parallel=True, error_model="numpy")
-
-
-def _git_head() -> str:
-    import subprocess
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "envs/fused"], capture_output=True, text=True).stdout.strip()
-        return head + (" + uncommitted envs/fused changes" if dirty else "")
-    except OSError:
-        return "unknown"
 
 
 def main(argv=None) -> int:
@@ -119,9 +109,11 @@ def main(argv=None) -> int:
     import numba
     import numpy as np
     import bench_step as B
+    from fused_ab import git_head
     from envs import fused
     from envs.fused import host, layout as L
 
+    load0 = B._loadavg()
     env = B.Env(5e-4, "planar", a.w)
     t0 = time.perf_counter()
     run = build()
@@ -162,10 +154,10 @@ def main(argv=None) -> int:
                      "frac": rest / base})
     doc = {"meta": {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                     "cpu_model": B._cpu_model(), "cpu_count": os.cpu_count(), "numba": numba.__version__,
-                    "numba_threads": numba.get_num_threads(), "loadavg_at_start": B._loadavg(),
+                    "numba_threads": numba.get_num_threads(), "loadavg_at_start": load0,
                     "batch": a.batch, "steps": a.steps, "rounds": a.rounds, "repeat": a.repeat,
                     "compile_s": compile_s, "frac_done": float(np.mean(rows[1][:, -1] != 0)),
-                    "kernel_source": _git_head(),
+                    "kernel_source": git_head(),
                     "command": "python benchmarks/fused_profile.py " + " ".join(argv if argv is not None else sys.argv[1:])},
            "total_us_per_env_step": base, "rows": out_rows,
            "times_s": {str(k): v for k, v in times.items()}}

@@ -3,6 +3,7 @@
 (`bench_step.py --backend fused ... --out`, `fused_ab.py --out`, `fused_profile.py --out`): generated, not retyped.
 
     python benchmarks/fused_report.py benchmarks/data/fused_cpu_2026-12-22.json benchmarks/data/fused_ab_2026-12-22.json
+    python benchmarks/fused_report.py --changes BEFORE1.json AFTER1.json BEFORE2.json AFTER2.json ...
 """
 from __future__ import annotations
 
@@ -51,7 +52,8 @@ def ab_rows(d: dict) -> list[str]:
 
 def profile_rows(d: dict) -> list[str]:
     m = d["meta"]
-    out = [f"{m['date']}, {m['cpu_model']} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the start, "
+    start = f"load {m['loadavg_at_start'][0]:.1f} at the start, " if m.get("loadavg_at_start") else "load "
+    out = [f"{m['date']}, {m['cpu_model']} ({m['cpu_count']} cores, {start}"
            f"{m['loadavg_at_end'][0]:.1f} at the end), numba {m['numba']} ({m['numba_threads']} thread), kernel "
            f"{m.get('kernel_source', 'unknown')}, batch {m['batch']}, {m['steps']}-step calls, {m['rounds']} interleaved "
            f"rounds, each part run {m['repeat']} extra times; CPU time. Command: `{m['command']}`", "",
@@ -61,7 +63,32 @@ def profile_rows(d: dict) -> list[str]:
     return out
 
 
+def change_rows(pairs: list[tuple[dict, dict]]) -> list[str]:
+    """One row per change and batch from (before, after) pairs of `fused_ab.py` runs made back to back:
+    the fused kernel's CPU time per env-step before and after, and the wall-time ratio to the JAX step
+    in each run (the JAX step is the same in both: it carries the load of the moment)."""
+    out = ["| change (kernel after) | batch | load (start of each run) | fused CPU µs per env-step, before → after "
+           "(median, and the range over the calls) | CPU after / before | JAX / fused (wall), before → after |",
+           "|---|---|---|---|---|---|"]
+
+    def spread(d, r):
+        us = [x / (r["batch"] * d["meta"]["steps"]) * 1e6 for x in r["fused_cpu_s_all"]]
+        return f"{r['fused_cpu_us_per_env_step']:.2f} ({min(us):.2f}-{max(us):.2f})"
+    for a, b in pairs:
+        for ra, rb in zip(a["rows"], b["rows"]):
+            ca, cb = ra.get("fused_cpu_us_per_env_step"), rb.get("fused_cpu_us_per_env_step")
+            cpu = f"{spread(a, ra)} → {spread(b, rb)}" if ca and cb else "not recorded"
+            ratio = f"{cb / ca:.2f}" if ca and cb else ""
+            out.append(f"| {b['meta'].get('kernel_source', '?')} | {ra['batch']} | {a['meta']['loadavg_at_start'][0]:.1f}, "
+                       f"{b['meta']['loadavg_at_start'][0]:.1f} | {cpu} | {ratio} | {ra['speedup']:.2f} → {rb['speedup']:.2f} |")
+    return out
+
+
 def main(paths: list[str]) -> int:
+    if paths[:1] == ["--changes"]:  # --changes before1 after1 before2 after2 ...
+        ds = [json.load(open(p)) for p in paths[1:]]
+        print("\n".join(change_rows(list(zip(ds[0::2], ds[1::2])))))
+        return 0
     for p in paths:
         d = json.load(open(p))
         kind = ab_rows if "pairs" in d["meta"] else (profile_rows if "repeat" in d["meta"] else bench_rows)

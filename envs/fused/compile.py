@@ -13,13 +13,14 @@ import os
 import pathlib
 import types
 
-MODULES = ("envs.fused.body", "envs.fused.solve", "envs.fused.ctrl", "envs.fused.meas", "envs.fused.loop")
+MODULES = ("envs.fused.body", "envs.fused.muscles", "envs.fused.solve", "envs.fused.ctrl", "envs.fused.meas",
+           "envs.fused.loop")
 # small device functions called inside the muscle loops: inlined by numba on the CPU (LLVM alone does not
 # inline them, and a loop with a call in it stays scalar); NVVM inlines device functions by itself
 INLINE_CPU = frozenset({"velocity", "exp_neg", "f_se"})
 
 
-def _namespace(decorate) -> dict:
+def namespace(decorate) -> dict:
     import importlib
     mods = [importlib.import_module(m) for m in MODULES]
     ns: dict = {}
@@ -91,7 +92,7 @@ def cpu():
     numba.config.CACHE_DIR = str(pathlib.Path(cache) / _source_hash())
     jit = lambda f: numba.njit(f, cache=True, error_model="numpy",  # noqa: E731
                                inline="always" if f.__name__ in INLINE_CPU else "never")
-    ns = _namespace(jit)
+    ns = namespace(jit)
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(run_cpu.__code__, ns, "run_cpu")
     f.__qualname__, f.__module__ = run_cpu.__qualname__, run_cpu.__module__
@@ -141,7 +142,7 @@ def gpu():
     from numba import cuda
     import numpy as np
 
-    ns = _namespace(lambda f: cuda.jit(device=True)(f))
+    ns = namespace(lambda f: cuda.jit(device=True)(f))
     ns.update(np=np, cuda=cuda)
     f = types.FunctionType(kernel_gpu.__code__, ns, "kernel_gpu")
     f.__qualname__, f.__module__ = kernel_gpu.__qualname__, kernel_gpu.__module__

@@ -13,9 +13,9 @@ import math
 import numpy as np
 
 from envs.fused.body import (
-    ACT, ANCH, FMTU, FN, FSUM, FT, JHX, LCE, LCN, LMTU, P, PHI, PV, RR, SL, STICK_N, TAU, TOUCH_N, VCN, VN,
-    BIAS, advance_muscles, chain_angles, contact_law, inner, joint_torques, limit_law, mtu_geometry, muscle_consts,
-    observe_state, points, terrain_height)
+    ACT, ANCH, FMTU, FN, FSUM, FT, JHX, LCE, LCN, P, PHI, PV, RR, SL, STICK_N, TAU, TOUCH_N, VCN, VN, BIAS,
+    chain_angles, contact_law, inner, limit_law, points, terrain_height)
+from envs.fused.muscles import advance_muscles, joint_torques, mtu_geometry, muscle_consts, observe_state
 from envs.fused.solve import build_rows, implicit_step, mass_bias
 from envs.fused.ctrl import SAMPLE, SENS, STIM, STIMM, STN, control, met_power, WK_CTRL, WI_CTRL
 from envs.fused.layout import (
