@@ -156,25 +156,37 @@ def sensor_maps(body: Body = DEFAULT, cyc: dict | None = None, swing_from_pct: f
     """The controller's linear length maps (facts §5.1) against this geometry along the human swing
     (cycle share >= swing_from_pct; stance ends at 39 % at 3 m/s), slack tendon: the angle each map implies
     from l_CE/l_opt minus the true angle (deg: mean, min, max) and the fitted slope (1 = exact)."""
-    from neuromech.reflex import CtrlConsts
-    cc = CtrlConsts.from_body(body, 5e-4)
-    g = lambda x: float(np.asarray(x))  # noqa: E731
     cyc = human_cycle() if cyc is None else cyc
     sw = cyc["x_pct"] >= swing_from_pct
     phi = np.stack([cyc["phi_h"][sw], cyc["phi_k"][sw], cyc["phi_a"][sw]], -1)
     l_mtu, _ = _geometry(body, phi)
-    l_n = (l_mtu - body.mtu.l_slack) / body.mtu.l_opt
-    alpha = (phi[:, 0] - phi[:, 1] / 2) * DEG  # trunk frame, equal thigh and shank
+    return _map_errors(_map_readings(body, (l_mtu - body.mtu.l_slack) / body.mtu.l_opt, phi[:, 0] * DEG,
+                                     phi[:, 1] * DEG))
+
+
+def _map_readings(body: Body, l_n: np.ndarray, phi_h: np.ndarray, phi_k: np.ndarray) -> dict:
+    """{map name: (true angle rad, the angle the map implies from l_n rad)} of the §5.1 length maps, from
+    fibre lengths l_n (n, 9) in l_opt at the inner angles phi_h, phi_k (n,) rad; alpha = phi_h - phi_k / 2
+    (trunk frame, equal thigh and shank)."""
+    from neuromech.reflex import CtrlConsts
+    cc = CtrlConsts.from_body(body, 5e-4)
+    g = lambda x: float(np.asarray(x))  # noqa: E731
+    alpha = phi_h - phi_k / 2
     i = {m: MUSCLES.index(m) for m in MUSCLES}
-    maps = {  # name: (true angle rad, implied angle rad)
+    return {
         "alpha from l_RF (M6 HFL, Sw2 end)": (alpha, g(cc.alpha_ref_RF) + (l_n[:, i["RF"]] - 1) / g(cc.k_RF)),
         "alpha from l_HAM (M6 GLU, M9, Sw3)": (alpha, g(cc.alpha_ref_HAM) - (l_n[:, i["HAM"]] - 1) / g(cc.k_HAM)),
-        "phi_k from l_BFSH (Sw1 end)": (phi[:, 1] * DEG, g(cc.phi_ref_BFSH) + (l_n[:, i["BFSH"]] - 1) / g(cc.k_BFSH)),
-        "phi_h from l_HFL (M10)": (phi[:, 0] * DEG, g(cc.phi_ref_HFL) + (l_n[:, i["HFL"]] - 1) / g(cc.k_HFL)),
-        "phi_h from l_GLU (M10)": (phi[:, 0] * DEG, g(cc.phi_ref_GLU) - (l_n[:, i["GLU"]] - 1) / g(cc.k_GLU)),
+        "phi_k from l_BFSH (Sw1 end)": (phi_k, g(cc.phi_ref_BFSH) + (l_n[:, i["BFSH"]] - 1) / g(cc.k_BFSH)),
+        "phi_h from l_HFL (M10)": (phi_h, g(cc.phi_ref_HFL) + (l_n[:, i["HFL"]] - 1) / g(cc.k_HFL)),
+        "phi_h from l_GLU (M10)": (phi_h, g(cc.phi_ref_GLU) - (l_n[:, i["GLU"]] - 1) / g(cc.k_GLU)),
     }
+
+
+def _map_errors(readings: dict) -> dict:
+    """Per map of `_map_readings`: the implied minus the true angle (deg: mean, min, max) and the fitted
+    slope of implied on true (1 = exact)."""
     out = {}
-    for name, (true, est) in maps.items():
+    for name, (true, est) in readings.items():
         err = (est - true) / DEG
         out[name] = dict(bias_mean_deg=float(err.mean()), bias_min_deg=float(err.min()),
                          bias_max_deg=float(err.max()), slope=float(np.polyfit(true, est, 1)[0]))
@@ -221,7 +233,6 @@ def model_cycle(traj, body: Body = DEFAULT, t0: float = 4.0) -> dict:
     the same share while the muscle is active (a > 0.1) and the share in the buffer region (l_CE < (1 - w)
     l_opt); the joint ranges (deg); the share of stance on each ankle stop; the §5.1 length maps along the
     model's own swing (phase > 0), as `sensor_maps` does along the human's."""
-    from neuromech.reflex import CtrlConsts
     t = np.asarray(traj.t)
     sel = t >= t0
     phi = np.degrees(np.asarray(traj.phi)[sel])                     # (n, 2, 3)
@@ -255,24 +266,11 @@ def model_cycle(traj, body: Body = DEFAULT, t0: float = 4.0) -> dict:
                              PAST_20: float(np.mean(pa < DEFAULT.limits.ankle_lo / DEG))
                              if pa.size else 0.0}
     out["stance_dorsiflexion_max_deg"] = float(90.0 - pa.min()) if pa.size else float("nan")
-    cc = CtrlConsts.from_body(body, 5e-4)
-    g = lambda x: float(np.asarray(x))  # noqa: E731
     ph, pk = phi[..., 0][swing] * DEG, phi[..., 1][swing] * DEG
-    alpha = ph - pk / 2
-    lsw = ln[swing]                                                  # (n_sw, 9)
-    i = {n: MUSCLES.index(n) for n in MUSCLES}
-    maps = {"alpha from l_RF (M6 HFL, Sw2 end)": (alpha, g(cc.alpha_ref_RF) + (lsw[:, i["RF"]] - 1) / g(cc.k_RF)),
-            "alpha from l_HAM (M6 GLU, M9, Sw3)": (alpha, g(cc.alpha_ref_HAM) - (lsw[:, i["HAM"]] - 1) / g(cc.k_HAM)),
-            "phi_k from l_BFSH (Sw1 end)": (pk, g(cc.phi_ref_BFSH) + (lsw[:, i["BFSH"]] - 1) / g(cc.k_BFSH)),
-            "phi_h from l_HFL (M10)": (ph, g(cc.phi_ref_HFL) + (lsw[:, i["HFL"]] - 1) / g(cc.k_HFL)),
-            "phi_h from l_GLU (M10)": (ph, g(cc.phi_ref_GLU) - (lsw[:, i["GLU"]] - 1) / g(cc.k_GLU))}
-    out["sensor_maps"] = {}
-    for name, (true, est) in maps.items():
-        err = (est - true) / DEG
-        out["sensor_maps"][name] = dict(bias_mean_deg=float(err.mean()), bias_min_deg=float(err.min()),
-                                        bias_max_deg=float(err.max()), slope=float(np.polyfit(true, est, 1)[0]))
-    out["_curves"] = dict(t=t[sel], f_l=fl, swing=swing, alpha_true=alpha, alpha_rf=maps[
-        "alpha from l_RF (M6 HFL, Sw2 end)"][1], phi_a=phi[..., 2])
+    readings = _map_readings(body, ln[swing], ph, pk)
+    out["sensor_maps"] = _map_errors(readings)
+    alpha, alpha_rf = readings["alpha from l_RF (M6 HFL, Sw2 end)"]
+    out["_curves"] = dict(t=t[sel], f_l=fl, swing=swing, alpha_true=alpha, alpha_rf=alpha_rf, phi_a=phi[..., 2])
     return out
 
 
