@@ -231,7 +231,7 @@ def advance_muscles(cf, n_sub, h, stim_off, wk):
     for s in range(n_sub):
         fr = ((s + 1) * h / n_sub) if n_sub > 1 else 0.0
         for k in range(NL):
-            lm = wk[LMTU + k] + fr * wk[LDOT + k]  # n_sub = 1: fr = 0, the step's end length
+            lm = wk[LMTU + k] + fr * wk[LDOT + k]  # n_sub = 1: fr = 0, the start-of-step length (physics)
             a = wk[ACT + k]
             a = a + (wk[MSTIM + k] - a) * coef
             l = wk[LCE + k]
