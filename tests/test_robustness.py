@@ -97,6 +97,9 @@ def test_robustness_runs_on_the_fused_kernel_where_it_implements_the_plant_and_s
     # the JAX step one flag away, also for a result found on the fused kernel
     assert {c.backend for c in trials.default_conditions(backend="fused", step="jax")} == {"planar"}
     assert {c.backend for c in trials.default_conditions(backend="planar")} == {"planar"}  # step None: as given
+    # a result found on the kernel replays on it, but its noisy courses on the JAX step (the kernel refuses them)
+    own = {c.name: c.backend for c in trials.default_conditions(backend="fused")}
+    assert own["noisy_rough"] == "planar" and {b for n, b in own.items() if n != "noisy_rough"} == {"fused"}
 
 
 def test_summary_counts_running_fractions_and_speed_errors():

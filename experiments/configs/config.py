@@ -442,12 +442,13 @@ def fused_refusal(data: dict) -> str | None:
 
 def on_step(data: dict, step: str) -> dict:
     """The config dict `data` on the implementation `step`: "fused" sets backend = "fused" where the kernel runs
-    the plant (`fused_refusal`) and leaves it as it is elsewhere; "jax" turns a fused backend back into the
-    planar skeleton of the JAX step. The plant is the same either way (tests/test_fused.py)."""
+    the plant (`fused_refusal`); "jax", or a plant the kernel does not run, turns a fused backend back into the
+    planar skeleton of the JAX step (others stay as they are). The plant is the same (tests/test_fused.py)."""
     if step not in STEPS:
         raise ValueError(f"step {step!r} is not one of {', '.join(STEPS)}")
-    if step == "fused":
-        return {**data, "backend": "fused"} if fused_refusal(data) is None else dict(data)
+    if step == "fused" and fused_refusal(data) is None:
+        return {**data, "backend": "fused"}
+    # the JAX step, or a plant the kernel does not run (a fused result under sensor noise): the planar skeleton
     return {**data, "backend": "planar"} if data.get("backend") == "fused" else dict(data)
 
 

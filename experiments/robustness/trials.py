@@ -114,6 +114,8 @@ def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = S
     if bad:
         raise ValueError(f"unknown conditions {bad}; allowed: {', '.join(CONDITIONS + CHANGE_ONLY)}")
     out = tuple(allc[n] for n in names)
+    if step is None and backend == "fused":  # a fused result's own step, but the JAX step under sensor noise
+        step = "fused"
     return out if step is None else tuple(c.on_step(step, substeps) for c in out)
 
 
