@@ -168,7 +168,8 @@ def _check_smoke_chain(out: Path) -> None:
             pins = json.loads((out / st.name / "init" / "pinned.json").read_text())
             for k, p in st.inputs.items():
                 src = pins[k]["source"]
-                assert (out / p).resolve() in [(ROOT / s).resolve() for s in ([src] if isinstance(src, str) else src)], st.name
+                srcs = [src] if isinstance(src, str) else src
+                assert (out / p).resolve() in [(ROOT / s).resolve() for s in srcs], st.name
         if st.kind != "run":  # a tool stage records the plant it simulated on (each upstream's)
             names = bud["figures"] if st.kind == "figures" else [k for k in st.inputs if k != "speedmap"]
             subs = [out / st.name] if st.kind == "speedmap" else [out / st.name / k for k in names]
@@ -193,7 +194,8 @@ def _check_smoke_chain(out: Path) -> None:
     assert "| Fig. 3: gait at three speeds" in text  # from the figures stage's fig3_measures.md of the sweep
     table = text.split("## Stages")[1].split("\n## ")[0]
     listed = [ln for ln in table.splitlines() if ln.startswith("| ") and "`results/paper/" in ln]
-    assert [ln.split(" | ")[0][2:] for ln in listed] == list(pipe.names()) and all(ln.endswith("| smoke |") for ln in listed)
+    assert [ln.split(" | ")[0][2:] for ln in listed] == list(pipe.names())
+    assert all(ln.endswith("| smoke |") for ln in listed)
 
 
 def test_a_speed_counts_only_where_it_holds_on_the_unseen_courses_and_under_every_isa(tmp_path):

@@ -206,8 +206,8 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
              "`docs/findings.md`; the searches: `docs/search.md`; beyond the paper: `docs/beyond.md`.", "",
              "- Status. " + R.TOLERANCE, "- " + R.ACCEL,
              f"- Counted: a speed or a strategy counts where at least {pipe.counting['min_fraction']:.0%} of its runs "
-             f"on the unseen ±2 cm courses (seeds {str(pipe.counting['seeds']).replace('-', '–')}) are on speed (Eq. (3a) "
-             "success for a speed change), "
+             f"on the unseen ±2 cm courses (seeds {str(pipe.counting['seeds']).replace('-', '–')}) are on speed "
+             "(Eq. (3a) success for a speed change), "
              f"and the same under each CPU ISA ({', '.join(pipe.counting['isas'])}); ISA runs made before 2026-12-22 "
              "recorded only the stage's fraction per ISA, which the column gives beside the count "
              "(`neuromech robustness RESULT [--change] [--isas ...]`, `results/paper/robustness/`).",
