@@ -135,6 +135,17 @@ def test_the_committed_reproduction_table_is_what_the_results_give():
     assert "| Table I, C5 Δθ_tgt, acc |" in want and "| §III-A, Fig. 4a: the speed range by w |" in want
 
 
+def test_a_moved_in_stage_folder_and_only_one_has_a_legacy_entry():
+    """experiments/paper/legacy.toml says where a folder came from while the pipeline has not run it: every
+    committed stage folder without a stage.json has an entry, and a folder the pipeline made has none."""
+    legacy = tomllib.loads(report.LEGACY.read_text())
+    for st in spec.load().stages:
+        folder = ROOT / "results" / "paper" / st.name
+        if folder.is_dir():
+            assert (st.name in legacy) != (folder / stages.STAGE_FILE).is_file(), st.name
+    assert set(legacy) <= set(spec.load().names())
+
+
 @pytest.mark.slow
 def test_reproduce_smoke_runs_every_stage_end_to_end_from_the_stage_before(tmp_path):
     """`neuromech reproduce --budget smoke`: the whole chain, each stage from the folders of the stages before
