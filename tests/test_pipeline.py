@@ -127,6 +127,24 @@ def test_reproduce_refuses_a_stage_folder_that_exists_and_skips_a_finished_one_o
         stages.resolve_inputs(spec.load().stage("runner_3ms"), tmp_path / "empty")
 
 
+def test_resume_refuses_a_finished_stage_whose_upstream_changed_since_it_read_it(tmp_path):
+    """A stage's stage.json holds the sha256 of what it read: after its upstream ran again, --resume does not
+    skip it as done (its folder is of the upstream's earlier state) but names the input that changed."""
+    (tmp_path / "staging").mkdir()
+    (tmp_path / "staging" / "best_w.json").write_text("{}")
+    (tmp_path / "runner_3ms").mkdir()
+    sha = stages.sha256(tmp_path / "staging" / "best_w.json")
+    rec = {"status": "done", "budget": "smoke", "inputs": {"w": {"path": "staging/best_w.json", "sha256": sha}}}
+    (tmp_path / "runner_3ms" / stages.STAGE_FILE).write_text(json.dumps(rec))
+    args = reproduce.ReproduceArgs(stage="runner_3ms", budget="smoke", out=str(tmp_path), resume=True)
+    said = []
+    assert reproduce.reproduce(args, log=said.append) == 0 and said[0].endswith("skipped")
+    (tmp_path / "staging" / "best_w.json").write_text('{"w": 1}')  # the staging stage ran again
+    assert stages.changed_inputs(tmp_path, rec) == ["w"]
+    with pytest.raises(spec.PipelineError, match=r"runner_3ms: .* input\(s\) w changed since .* remove"):
+        reproduce.reproduce(args, log=said.append)
+
+
 def test_the_committed_reproduction_table_is_what_the_results_give():
     """docs/REPRODUCTION.md is generated (`neuromech reproduce --report`): a change to a result or to the
     generator that is not regenerated fails here."""

@@ -4,7 +4,8 @@
 
 Each stage writes OUT/<stage>/ (default OUT = results/paper) from the folders of the stages before it.
 A stage folder that exists is refused without --resume; with it, a finished stage (its stage.json at
-this budget) is skipped and an unfinished one continues from its checkpoints. A stage stopped by its
+this budget) is skipped, or refused where an input it read has changed since (an upstream stage ran again),
+and an unfinished one continues from its checkpoints. A stage stopped by its
 time budget, or by --max-minutes (the wall time of this command, e.g. a 10-minute GPU job), exits with
 status 3 like `neuromech run --max-minutes`; `--resume` continues it.
 `--report` runs nothing: it writes docs/REPRODUCTION.md from the result files under OUT.
@@ -52,7 +53,12 @@ def reproduce(args: ReproduceArgs, log=say) -> int:
     t_start = time.perf_counter()
     for st in todo:
         folder = out / st.name
-        if args.resume and stages.done(out, st, args.budget):
+        finished = stages.done(out, st, args.budget) if args.resume else None
+        if finished and (changed := stages.changed_inputs(out, finished)):
+            raise spec.PipelineError(
+                f"stage {st.name}: finished at budget {args.budget}, but its input(s) {', '.join(changed)} changed "
+                f"since it read them (sha256 in {folder / stages.STAGE_FILE}); remove {folder} to run it again")
+        if finished:
             log(f"[reproduce] {st.name}: done at budget {args.budget} ({folder / stages.STAGE_FILE}); skipped")
             continue
         if _occupied(folder) and not args.resume:

@@ -76,6 +76,13 @@ def done(out: Path, stage: Stage, budget_name: str) -> dict | None:
     return d if d.get("status") == "done" and d.get("budget") == budget_name else None
 
 
+def changed_inputs(out: Path, rec: Mapping[str, Any]) -> list[str]:
+    """The inputs a finished stage's stage.json (`rec`) read whose files under `out` differ now (sha256), or
+    are gone: an upstream stage ran again since, so this stage's folder is of the upstream's earlier state."""
+    return [k for k, v in rec.get("inputs", {}).items()
+            if not (out / v["path"]).exists() or sha256(out / v["path"]) != v["sha256"]]
+
+
 def _record(out: Path, stage: Stage, budget_name: str, inputs: Mapping[str, Path], status: str, wall_s: float,
             extra: Mapping[str, Any] | None = None) -> dict:
     d = {"stage": stage.name, "item": stage.item, "kind": stage.kind, "config": stage.config, "budget": budget_name,
