@@ -207,6 +207,19 @@ def test_plot_out_writes_the_figures_elsewhere_and_leaves_the_result_folder_alon
     assert (tmp_path / "figs" / "fig3.png").is_file() and not (res / results.TRAJ_FILE).exists()
 
 
+def test_a_figure_made_again_from_the_same_data_has_the_same_bytes(tmp_path):
+    """No date and no random element ids in the files: regenerating a committed figure changes it only
+    where its data changed."""
+    from experiments.figures import common
+    made = []
+    for k in range(2):
+        fig = common.figure(3, 2)
+        fig.subplots().plot([1, 2, 3], [3, 1, 4], gid="line")
+        (tmp_path / str(k)).mkdir()
+        made.append([p.read_bytes() for p in common.save(fig, tmp_path / str(k), "f")])
+    assert made[0] == made[1] and b"<dc:date>" not in made[0][1]
+
+
 def test_plot_skips_figures_without_data_and_exits_0(tmp_path, capsys):
     res = make_result(tmp_path)  # no trajectory, no sweep
     assert cli.main(["plot", str(res), "--no-record"]) == 0

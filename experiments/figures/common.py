@@ -13,7 +13,13 @@ def figure(w: float, h: float):
 
 
 def save(fig, res: Path, name: str) -> list[Path]:
+    """PNG and SVG of `fig`; the same figure gives the same bytes (no date in either, the SVG's element ids
+    from a fixed salt), so a figure made again from the same data leaves a committed file as it was."""
+    import matplotlib
+
     paths = [res / f"{name}.png", res / f"{name}.svg"]
-    for p in paths:
-        fig.savefig(p, dpi=150 if p.suffix == ".png" else None)
+    with matplotlib.rc_context({"svg.hashsalt": "neuromech"}):
+        for p in paths:
+            meta = {"Date": None} if p.suffix == ".svg" else {"Software": None}
+            fig.savefig(p, dpi=150 if p.suffix == ".png" else None, metadata=meta)
     return paths
