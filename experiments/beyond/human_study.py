@@ -189,6 +189,8 @@ def main(argv=None) -> None:
         print("\n".join(table(rows)))
         if a.md:
             checkpoint.write_atomic(a.md, "\n".join(table(rows)) + "\n")
+        if a.searches:  # the search table of the folders given as positional arguments
+            checkpoint.write_atomic(a.searches, "\n".join(search_table(search_rows(a.w))) + "\n")
         return
     plant = {k: _value(v) for k, v in (kv.split("=", 1) for kv in a.plant)}
     rows = probe(a.w[0], a.config) if a.probe else score(a.w, a.config, a.population, plant=plant)
