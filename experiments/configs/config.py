@@ -28,6 +28,8 @@ CONFIG_DIR = Path(__file__).resolve().parent
 # at most CONVERGED_PLANT_STEP s with at least CONVERGED_MUSCLE_SUBSTEPS muscle substeps keeps every gait
 # measure within 2 % of the finest step
 CONVERGED_PLANT_STEP = 5e-4
+# the keys beside dt and backend that make a result's plant (Config.plant_keys)
+PLANT_KEYS = ("substeps", "muscle_substeps", "swing_leg_angle", "ankle_reference", "ankle_dorsiflexion_stop_deg")
 CONVERGED_MUSCLE_SUBSTEPS = 8
 
 
@@ -250,6 +252,12 @@ class Config(Strict):
         pad = lambda xs: tuple(float(x) for x in xs) + (0.0,) * (n_seg - len(xs))
         return {"push_f": pad([p.force for p in self.push]), "push_start": pad([p.start for p in self.push]),
                 "push_end": pad([p.end for p in self.push])}
+
+    def plant_keys(self) -> dict:
+        """The config keys that set the plant beside dt and backend (a replay of this result that builds a
+        config of its own, e.g. a constant-speed rollout of its policy, carries them: else it would run the
+        defaults' plant)."""
+        return {k: getattr(self, k) for k in PLANT_KEYS}
 
     def env_kwargs(self) -> dict:
         """The keywords of `envs.step.EnvConsts.build` this config sets (every run, replay and recording

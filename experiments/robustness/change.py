@@ -129,7 +129,7 @@ def run_change(result: str | Path, *, seeds: Sequence[int] = trials.DEFAULT_SEED
                          f"{cfg.search} result); use neuromech robustness without --change")
     conds = trials.default_conditions(cfg.dt, cfg.t_sim, cfg.settle, seeds, cfg.terrain.rough_start,
                                           condition_names, getattr(cfg, "backend", None), cfg.start_speed,
-                                          step, cfg.substeps)
+                                          step, cfg.substeps, plant=cfg.plant_keys())
     clash = used_seeds(cfg) & set(int(s) for s in seeds)
     if clash and any(c.terrain == "rough" for c in conds):
         raise ValueError(f"seeds {sorted(clash)} were used by the search of {res_dir} (its config's terrain.seeds "

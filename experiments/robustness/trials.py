@@ -57,6 +57,7 @@ class Condition:
     rough_amp: float = 0.02  # m, height bound of the rough courses
     sensor_noise: float = 0.0  # std of the white sensor noise (units of neuromech.sensors.noise_scale)
     switch_jitter_s: float = 0.0  # s, speed changes only: each run's target switches moved by up to this
+    plant: tuple = ()  # the result's Config.plant_keys() as (key, value) pairs (empty: the defaults' plant)
 
     @property
     def n_steps(self) -> int:
@@ -84,23 +85,24 @@ class Condition:
         return self if d["backend"] == (self.backend or "mjx") else dataclasses.replace(self, backend=d["backend"])
 
     def as_dict(self) -> dict:
-        return {**dataclasses.asdict(self), "seeds": list(self.seeds), "n_steps": self.n_steps, "n_runs": self.n_runs,
-                "step": self.step}
+        return {**dataclasses.asdict(self), "seeds": list(self.seeds), "plant": dict(self.plant),
+                "n_steps": self.n_steps, "n_runs": self.n_runs, "step": self.step}
 
 
 def default_conditions(dt: float = 5e-4, t_sim: float = T_SIM, settle: float = SETTLE,
                        seeds: Sequence[int] = DEFAULT_SEEDS, rough_start: float = 10.0,
                        names: Sequence[str] = CONDITIONS, backend: str | None = None,
                        start_speed: float | str | None = None, step: str | None = None,
-                       substeps: int = 1) -> tuple[Condition, ...]:
+                       substeps: int = 1, plant: dict | None = None) -> tuple[Condition, ...]:
     """unseen_rough (rough courses of `seeds`), flat, half_dt (flat at dt / 2); in `names` order. step:
     "fused" runs each condition whose plant the kernel implements on it, "jax" on the JAX step (None:
     `backend` as given)."""
     s = tuple(int(x) for x in seeds)
-    flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start, backend, start_speed)
+    flat = Condition("flat", "flat ground", dt, t_sim, settle, "flat", (0,), rough_start, backend, start_speed,
+                     plant=tuple(sorted((plant or {}).items())))
     lo, hi = (min(s), max(s)) if s else (0, 0)
     rough = Condition("unseen_rough", f"rough +-2 cm, unseen seeds {lo}..{hi}", dt, t_sim, settle, "rough",
-                      s, rough_start, backend, start_speed)
+                      s, rough_start, backend, start_speed, plant=flat.plant)
     allc = {"unseen_rough": rough,
             "unseen_rough_3cm": dataclasses.replace(rough, name="unseen_rough_3cm", rough_amp=0.03,
                                                     label=f"rough +-3 cm, unseen seeds {lo}..{hi}"),
@@ -181,7 +183,7 @@ def env_rollouts(cond: Condition, speeds: Sequence[float]):
                                               terrain=cond.terrain, seeds=cond.seeds, rough_start=cond.rough_start,
                                               name=f"robust_{cond.name}", backend=cond.backend,
                                               start_speed=cond.start_speed, rough_amp=cond.rough_amp,
-                                              sensor_noise=cond.sensor_noise)
+                                              sensor_noise=cond.sensor_noise, plant=dict(cond.plant))
     return run
 
 
@@ -201,7 +203,8 @@ def run_result(result: str | Path, *, speeds: Sequence[float] | None = None, con
     cfg = fp.cfg
     if conditions is None:
         conditions = default_conditions(cfg.dt, t_sim, settle, seeds, cfg.terrain.rough_start, condition_names,
-                                        getattr(cfg, "backend", None), cfg.start_speed, step, cfg.substeps)
+                                        getattr(cfg, "backend", None), cfg.start_speed, step, cfg.substeps,
+                                        plant=cfg.plant_keys())
     used = set(cfg.terrain.seeds) if cfg.terrain.kind == "rough" else set()
     for c in conditions:
         if c.switch_jitter_s > 0:

@@ -105,7 +105,7 @@ def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim
                             settle: float = 4.0, terrain: str = "flat", seeds: Sequence[int] = (0,),
                             rough_start: float = 10.0, name: str = "speeds", backend: str | None = None,
                             start_speed: float | str | None = None, rough_amp: float = 0.02,
-                            sensor_noise: float = 0.0):
+                            sensor_noise: float = 0.0, plant: dict | None = None):
     """(run, cfg): run(w (S, 64), dc (S, 5)) -> Measures (S, n_seeds), jitted, compiled once.
 
     One constant-target rollout per target speed and terrain seed (`experiments.runs.runner.build_columns`
@@ -113,7 +113,8 @@ def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim
     measures compare with); the w rows are the caller's (e.g. the K policy at f(v)). backend: the
     config's physics backend (None: the config default; pass the result's own); start_speed: the
     config key of that name (None: 3.0 m/s; "v_tgt": each rollout starts at its target; pass the result's own);
-    sensor_noise > 0: each seed's run is an ensemble member (`[robust]`) with its own sensor noise stream.
+    sensor_noise > 0: each seed's run is an ensemble member (`[robust]`) with its own sensor noise stream;
+    plant: the result's `Config.plant_keys()` (None: the defaults' plant; pass the result's own).
     """
 
     data = {"name": name, "search": "w", "generations": 0, "v_tgt": [float(v) for v in targets], "dt": dt,
@@ -128,6 +129,7 @@ def constant_speed_rollouts(targets: Sequence[float], *, dt: float = 5e-4, t_sim
         data["backend"] = backend
     if start_speed is not None:
         data["start_speed"] = start_speed
+    data.update(plant or {})
     cfg = config_mod.validate(data, f"<{name}>")
     cols = runner.build_columns(cfg)
     S = len(cfg.speeds)
@@ -167,7 +169,7 @@ def env_speed_evaluator(result: str | Path, targets: Sequence[float] = DEFAULT_T
         config_mod.on_step({"backend": cfg.backend, "substeps": cfg.substeps}, step)["backend"]
     run, _ = constant_speed_rollouts(targets, dt=cfg.dt, t_sim=t_sim, settle=settle, terrain=terrain, seeds=seeds,
                                      rough_start=cfg.terrain.rough_start, name="speedmap",
-                                     backend=backend, start_speed=cfg.start_speed)
+                                     backend=backend, start_speed=cfg.start_speed, plant=cfg.plant_keys())
     wv = jax.jit(jax.vmap(fp.base.w))
     n = len(targets)
     dc = np.broadcast_to(fp.dc_si, (n, 5))

@@ -234,7 +234,7 @@ def record_kcurve(res: Path, speeds: Sequence[float] = KCURVE_SPEEDS, rollouts: 
             return policies.constant_speed_rollouts(
                 v, dt=c.dt, t_sim=t_run, settle=settle, terrain=c.terrain.kind,
                 seeds=c.terrain.seeds[:1], rough_start=c.terrain.rough_start, name="kcurve", backend=c.backend,
-                start_speed=c.start_speed)[0]
+                start_speed=c.start_speed, plant=c.plant_keys())[0]
     th = cfg.thresholds()
     v = jnp.asarray(speeds, jnp.float32)
     run = rollouts([float(x) for x in speeds], cfg)
