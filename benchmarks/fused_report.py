@@ -13,8 +13,9 @@ import sys
 
 def bench_rows(d: dict) -> list[str]:
     m = d["meta"]
-    out = [f"{m['date']}, {m.get('cpu_model')} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the "
-           f"start), jax {m['jax']}, numba {m.get('numba')}, {m['steps']}-step calls, median of {m['repeats']}. "
+    host = f"{m.get('cpu_model')} ({m['cpu_count']} cores, load {m['loadavg_at_start'][0]:.1f} at the start)"
+    where = f"{m['device_kind']}, host {host}" if m.get("backend") == "gpu" else host
+    out = [f"{m['date']}, {where}, jax {m['jax']}, numba {m.get('numba')}, {m['steps']}-step calls, median of {m['repeats']}. "
            f"Command: `{m['command']}`", "",
            "| implementation | batch | µs per batched step | µs per env-step | simulated s / wall s | members fallen |",
            "|---|---|---|---|---|---|"]

@@ -139,8 +139,10 @@ def kernel_gpu(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, 
 @functools.lru_cache(maxsize=None)
 def gpu():
     """`kernel_gpu` compiled for the GPU: `gpu()[blocks, threads](same arguments as run_cpu)`."""
-    from numba import cuda
     import numpy as np
+    if not hasattr(np, "row_stack"):  # numba-cuda's typing still names it; NumPy 2.4 removed it (an alias of vstack)
+        np.row_stack = np.vstack
+    from numba import cuda
 
     ns = namespace(lambda f: cuda.jit(device=True)(f))
     ns.update(np=np, cuda=cuda)
