@@ -110,9 +110,6 @@ class EnvConsts:
                          aff_steps=jnp.asarray(aff), eff_steps=jnp.asarray(eff), n_aff=delay.length_for(aff),
                          n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body,
                          sensor_noise=bool(sensor_noise), kernel=kernel)
-        if kernel == "fused" and swing_alpha != "muscle":
-            raise ValueError(f"env.backend = 'fused' does not implement: swing_leg_angle = {swing_alpha!r} (the "
-                             f"kernel's swing modules read the muscle lengths; run it with backend = 'planar')")
         if kernel == "fused":  # refuse here, with the reason, what the kernel does not implement
             from envs.fused import host
             host.check(ec)

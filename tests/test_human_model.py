@@ -131,6 +131,9 @@ def test_the_fused_kernel_refuses_the_joint_reading(tmp_path):
     kw = _cfg(tmp_path, 'swing_leg_angle = "joint"\nbackend = "planar"\n').env_kwargs()
     assert kw["swing_alpha"] == "joint"
     assert step.EnvConsts.build(**kw).ctrl.swing_alpha == "joint"
+    from envs.fused import host  # the kernel's own door refuses it too (benchmarks call it with a JAX ec)
+    with pytest.raises(ValueError, match="swing_leg_angle"):
+        host.consts(step.EnvConsts.build(**kw))
 
 
 # ---- the ankle's dorsiflexion stop (facts §1.3: 20 deg), a variant beyond the paper

@@ -32,6 +32,9 @@ def check(ec) -> None:
         problems.append(f"substeps = {pc.substeps} (the fused kernel takes one plant step per dt)")
     if ec.sensor_noise:
         problems.append("sensor noise (its draws are JAX's PRNG)")
+    if ec.ctrl.swing_alpha != "muscle":
+        problems.append(f"swing_leg_angle = {ec.ctrl.swing_alpha!r} (the kernel's swing modules read the muscle "
+                        "lengths; run it with backend = 'planar')")
     if np.dtype(pc.mtu.l_opt.dtype) != np.float32:
         problems.append(f"dtype {pc.mtu.l_opt.dtype} (the fused kernel stores float32 state)")
     if problems:
