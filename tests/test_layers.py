@@ -100,6 +100,21 @@ def _own_and_imported(path: Path) -> tuple[set[str], set[str]]:
     return own, imported - own
 
 
+def _bound_modules(tree: ast.AST, mods: dict) -> dict[str, str]:
+    """Local name -> the project module it stands for (`from pkg import mod [as m]`, `import pkg.mod as m`)."""
+    bound = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            for a in node.names:
+                if f"{node.module}.{a.name}" in mods:
+                    bound[a.asname or a.name] = f"{node.module}.{a.name}"
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.asname and a.name in mods:
+                    bound[a.asname] = a.name
+    return bound
+
+
 def handed_on(root: Path = ROOT) -> list[str]:
     """Every use, anywhere in the repository, of a name that a project module only imports (a re-export):
     `from M import n` or `m.n` with `m` bound to M, where M did not define n. Also every project module that
@@ -114,7 +129,6 @@ def handed_on(root: Path = ROOT) -> list[str]:
     users = [p for d in (*PACKAGES, "tests", "benchmarks") for p in sorted((root / d).rglob("*.py"))]
     for path in users:
         tree = ast.parse(path.read_text(), filename=str(path))
-        bound = {}  # local name -> project module it stands for
         for target, name, line in _project_imports(path):
             if name is None:
                 continue
@@ -122,15 +136,7 @@ def handed_on(root: Path = ROOT) -> list[str]:
                 continue
             if target in mods and name not in names[target][0] and name in names[target][1]:
                 bad.append(f"{path.relative_to(root)}:{line}: from {target} import {name} (imported there, not defined)")
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                for a in node.names:
-                    if f"{node.module}.{a.name}" in mods:
-                        bound[a.asname or a.name] = f"{node.module}.{a.name}"
-            elif isinstance(node, ast.Import):
-                for a in node.names:
-                    if a.asname and a.name in mods:
-                        bound[a.asname] = a.name
+        bound = _bound_modules(tree, mods)
         for node in ast.walk(tree):
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound:
                 m = bound[node.value.id]
@@ -174,21 +180,6 @@ def test_the_checks_see_a_room_cycle_and_a_facade(tmp_path):
         "experiments/store/old.py: a facade (imports project names, defines none)",
         "experiments/runs/run.py:2: from experiments.store.old import read (imported there, not defined)",
         "experiments/runs/run.py:3: old.read (experiments.store.old imports it, does not define it)"]
-
-
-def _bound_modules(tree: ast.AST, mods: dict) -> dict[str, str]:
-    """Local name -> the project module it stands for (`from pkg import mod [as m]`, `import pkg.mod as m`)."""
-    bound = {}
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            for a in node.names:
-                if f"{node.module}.{a.name}" in mods:
-                    bound[a.asname or a.name] = f"{node.module}.{a.name}"
-        elif isinstance(node, ast.Import):
-            for a in node.names:
-                if a.asname and a.name in mods:
-                    bound[a.asname] = a.name
-    return bound
 
 
 def private_imports(root: Path = ROOT) -> list[str]:
