@@ -29,7 +29,7 @@ run: $(STAMP)
 # the three run side by side, one process each: their time is mostly single-threaded compiling
 ISAS    := SSE4_2 AVX AVX2
 test: $(STAMP)
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n 2 tests
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n 2 --dist loadgroup tests
 	d=$$(mktemp -d); for isa in $(ISAS); do \
 	  ( JAX_PLATFORMS=cpu XLA_FLAGS=--xla_cpu_max_isa=$$isa $(BIN)/python -m pytest -q -p no:xdist -m isa tests \
 	    > $$d/$$isa.log 2>&1; echo $$? > $$d/$$isa.rc ) & done; wait; rc=0; \
@@ -37,7 +37,7 @@ test: $(STAMP)
 	  r=$$(cat $$d/$$isa.rc 2>/dev/null || echo 1); [ "$$r" = 0 ] || rc=$${r:-1}; done; rm -rf $$d; exit $$rc
 
 test-x64: $(STAMP)
-	JAX_PLATFORMS=cpu JAX_ENABLE_X64=1 $(BIN)/python -m pytest -q -n 2 tests
+	JAX_PLATFORMS=cpu JAX_ENABLE_X64=1 $(BIN)/python -m pytest -q -n 2 --dist loadgroup tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_step.py

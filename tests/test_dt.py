@@ -12,6 +12,9 @@ from envs import physics, rollout, scenario, step as st
 from experiments.configs import config
 from neuromech import wparams
 
+# one worker runs this module: its module-scoped fixture is built once, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("dt")
+
 # the coarse-plant staging gait (results/paper/staging until 2026-12-22, now a test fixture)
 GAIT = pathlib.Path(__file__).resolve().parent / "data" / "staging_coarse" / "best_w.json"
 T = 1.0  # s: three steps of running, short enough that the runs have not parted chaotically

@@ -10,6 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# one worker runs this module: its module-scoped fixture is built once, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("export")
+
 ROOT = Path(__file__).resolve().parent.parent
 T_SIM = 0.8  # s
 STRIDE = 10  # 200 Hz at dt = 0.5 ms

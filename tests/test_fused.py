@@ -41,6 +41,9 @@ if str(ROOT) not in sys.path:
 from envs import rollout, scenario, step as st  # noqa: E402
 from neuromech import wparams  # noqa: E402
 
+# one worker runs this module: its module-scoped fixture is built once, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("fused")
+
 RUNNER = ROOT / "results" / "paper" / "runner_3ms" / "best_w.json"
 REFERENCE = pathlib.Path(__file__).resolve().parent / "test_fused_reference.json"
 RTOL, ATOL = 1e-4, 1e-6

@@ -31,6 +31,9 @@ from optim.search import Problem, Search
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fakes import FakeMeasures, FakeScenario, columns  # noqa: E402
 
+# one worker runs this module: its module-scoped fixture is built once, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("sharding")
+
 ROOT = Path(__file__).resolve().parent.parent
 N_DEV = 4
 POP, GENS, CK_AT = 10, 5, 3  # 10 candidates: 4 devices -> blocks of 3 (2 padding rows); 2 -> blocks of 5

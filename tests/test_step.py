@@ -8,6 +8,9 @@ import pytest
 from envs import rollout, scenario, step as st
 from neuromech import wparams
 
+# one worker runs this module: its module-scoped fixture is built once, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("step")
+
 RTOL_F32 = 2e-4  # float32: XLA fuses and reorders differently under jit/vmap than eagerly
 ATOL_F32 = 1e-4
 
