@@ -145,20 +145,12 @@ def unpack_measures(mf: np.ndarray, mi: np.ndarray, like, lead: tuple):
     """Measures with leading axes `lead` from the rows, shaped and typed as `like` (one member's measures)."""
     import jax.numpy as jnp
     S = np.shape(like.v_avg)[-1]
-    out, o = {}, 0
-    for n, k in L.MEAS_FLOAT:
-        out[n] = mf[:, o:o + k]
-        o += k
-    for n in L.MEAS_FLOAT_SEG:
-        out[n] = mf[:, o:o + S]
-        o += S
-    o = 0
-    for n, k in L.MEAS_INT:
-        out[n] = mi[:, o:o + k]
-        o += k
-    for n in L.MEAS_INT_SEG:
-        out[n] = mi[:, o:o + S]
-        o += S
+    out = {}
+    for rows, fixed, per_seg in ((mf, L.MEAS_FLOAT, L.MEAS_FLOAT_SEG), (mi, L.MEAS_INT, L.MEAS_INT_SEG)):
+        o = 0
+        for n, k in (*fixed, *((n, S) for n in per_seg)):  # fixed widths, then one column per segment
+            out[n] = rows[:, o:o + k]
+            o += k
     vals = {}
     for n, a in out.items():
         ref = getattr(like, n)
