@@ -73,6 +73,21 @@ def test_the_cpu_budget_searches_on_the_fused_kernel_where_the_plant_allows_and_
         spec.parse(bad, "test")
 
 
+def test_the_paper_budget_moves_onto_the_fused_kernel_by_one_flag_and_nothing_else_changes():
+    pipe = spec.load()
+    fused = pipe.on_step("paper", "fused")
+    assert fused.budget("paper")["step"] == "fused" and "step" not in pipe.budget("paper")  # a copy
+    for st in pipe.stages:
+        if st.kind != "run":
+            continue
+        a, b = (config.validate(tomllib.loads(stages.stage_config_text(p, st, "paper", {})), st.name).model_dump()
+                for p in (pipe, fused))
+        assert b["backend"] == ("fused" if config.fused_refusal(a) is None else a["backend"]), st.name
+        assert {k: v for k, v in a.items() if k != "backend"} == {k: v for k, v in b.items() if k != "backend"}
+    with pytest.raises(spec.PipelineError, match="--step warp: allowed: "):
+        pipe.on_step("paper", "warp")
+
+
 def test_the_smoke_budget_gives_every_run_stage_a_short_valid_config_reading_the_stage_before(tmp_path):
     pipe = spec.load()
     for st in pipe.stages:

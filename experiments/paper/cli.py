@@ -7,7 +7,7 @@ BUDGETS = ("smoke", "cpu", "paper")  # as experiments.paper.spec, without import
 def cmd_reproduce(args) -> int:
     from experiments.paper import reproduce
     return reproduce.reproduce(reproduce.ReproduceArgs(stage=args.stage, budget=args.budget, resume=args.resume,
-                                                       out=args.out, report=args.report, doc=args.doc,
+                                                       out=args.out, report=args.report, doc=args.doc, step=args.step,
                                                        max_minutes=args.max_minutes))
 
 
@@ -19,6 +19,9 @@ def add_commands(sub) -> None:
     r.add_argument("--budget", choices=BUDGETS, default="paper",
                    help="smoke: tiny, end to end (a test); cpu: what fits a 2-core CPU; paper: pop 64 x 400 "
                         "(dc 8 x 400) with the early-stop rule (default)")
+    r.add_argument("--step", choices=("fused", "jax"),
+                   help="run the budget on this implementation of the step where a stage's plant allows it "
+                        "(default: the budget's own, pipeline.toml; the paper budget's is the JAX step)")
     r.add_argument("--resume", action="store_true", help="skip finished stages, continue an unfinished one")
     r.add_argument("--out", help="the pipeline's folder (default results/paper)")
     r.add_argument("--max-minutes", type=float, help="stop (checkpointed; exit status 3) before this many minutes "

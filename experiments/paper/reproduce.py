@@ -1,6 +1,7 @@
 """`neuromech reproduce`: the stages of `experiments/paper/pipeline.toml` in order, or one of them.
 
-    neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--out DIR] [--max-minutes M] [--report]
+    neuromech reproduce [--stage NAME] [--budget smoke|cpu|paper] [--resume] [--step fused|jax]
+                        [--out DIR] [--max-minutes M] [--report]
 
 Each stage writes OUT/<stage>/ (default OUT = results/paper) from the folders of the stages before it.
 A stage folder that exists is refused without --resume; with it, a finished stage (its stage.json at
@@ -31,6 +32,7 @@ class ReproduceArgs:
     out: str | None = None
     report: bool = False
     max_minutes: float | None = None  # wall time of this command (all its stages)
+    step: str | None = None  # the implementation of the step for this command (default: the budget's `step`)
     doc: str | None = None  # --report: where to write (default docs/REPRODUCTION.md)
     pipeline: str | None = None  # another pipeline file (tests)
 
@@ -49,6 +51,8 @@ def reproduce(args: ReproduceArgs, log=say) -> int:
         log(f"wrote {path}")
         return 0
     pipe.budget(args.budget)  # a bad name is refused before anything runs
+    if args.step:
+        pipe = pipe.on_step(args.budget, args.step)
     todo = [pipe.stage(args.stage)] if args.stage else list(pipe.stages)
     t_start = time.perf_counter()
     for st in todo:

@@ -5,7 +5,7 @@ A bad file is refused with one line naming the file, the key and what is allowed
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -47,6 +47,15 @@ class Pipeline:
 
     def names(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.stages)
+
+    def on_step(self, budget_name: str, step: str) -> "Pipeline":
+        """This pipeline with `budget_name` run on the implementation `step` ("fused" or "jax") where a stage's
+        plant allows it: the same budget on another implementation of the same plant, e.g. the paper budget on
+        the fused kernel of a many-core CPU host (the stage's provenance.json records which one ran)."""
+        from experiments.configs.config import STEPS
+        if step not in STEPS:
+            raise PipelineError(f"--step {step}: allowed: {', '.join(STEPS)}")
+        return replace(self, budgets={**self.budgets, budget_name: {**self.budget(budget_name), "step": step}})
 
     def stage(self, name: str) -> Stage:
         for s in self.stages:

@@ -187,7 +187,7 @@ def _run_chunks(pipe: Pipeline, stage: Stage, budget_name: str, dest: Path, cfg_
     gens = 1 + max((int(r["generation"]) for r in hist), default=-1)
     conf = tomllib.loads(text)
     return status, {"population": conf["population"], "generations": gens, "generations_planned": G,
-                    "early_stop": early}
+                    "early_stop": early, "backend": conf.get("backend")}
 
 
 # ---------------------------------------------------------------- tool stages (the CLI commands)

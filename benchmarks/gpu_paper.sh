@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# One device visit that uses both halves of the machine at once: its many-core host CPU (the fused kernel,
+# JAX on the CPU) and its GPU (the JAX step, or the fused kernel under numba-cuda). Two plans run side by
+# side; the items of one plan run in order. Each item's folder and log come back as $OUT/<item>.tgz as soon
+# as it stops (at most 8 files come back: at most 7 items in all).
+# Usage (on the device, repo root, carrying .whl and the paper-budget folder PB):
+#   bash benchmarks/gpu_paper.sh 'CPU ITEMS' 'GPU ITEMS'
+# An item, its fields joined by ':':
+#   stage:NAME:MIN[:BUDGET[:OUTDIR]]  `neuromech reproduce --stage NAME --budget BUDGET (paper) --resume
+#                                     --out OUTDIR (PB) --max-minutes MIN`, on the fused kernel (CPU plan) or
+#                                     the JAX step (GPU plan); an unfinished stage continues from its checkpoints
+#   gen:CONFIG:BACKEND:G              `neuromech run CONFIG --backend BACKEND --generations G` into a scratch
+#                                     folder: generation wall times (history.csv wall_s) on this implementation
+#   run:CONFIG:MIN[:POP]              `neuromech run CONFIG --max-minutes MIN` into results/beyond/CONFIG_gpu
+#                                     (--resume where one was carried); items joined by '+' run at the same time
+# e.g. bash benchmarks/gpu_paper.sh 'stage:runner_3ms:7' 'gen:K_search:planar:2;run:human_wide:4+human_default:4'
+source experiments/device_setup.sh || exit 1
+PB=${PB:-tmp/paper_budget}; CPU_THREADS=${CPU_THREADS:-12}
+mkdir -p logs
+lscpu | grep -m1 "Model name"
+item() {  # PLAN ITEM: one item, packed into $OUT/<name>.tgz when it stops
+  local plan=$1 kind name min a b; IFS=: read -r kind name min a b <<< "$2"
+  local tag="${plan}_${kind}_${name}" dir
+  case $kind in
+    stage) local step=fused; [ "$plan" = gpu ] && step=jax; dir=${b:-$PB}/$name
+      timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli reproduce --stage "$name" --budget "${a:-paper}" \
+        --step "$step" --out "${b:-$PB}" --resume --max-minutes "$min" > "logs/$tag.log" 2>&1 ;;
+    gen) dir=/tmp/gen_${plan}_${name}_$min; tag="${plan}_gen_${name}_$min"
+      timeout 400 python3 -m experiments.cli run "$name" --backend "$min" --generations "$a" --out "$dir" \
+        --overwrite > "logs/$tag.log" 2>&1 ;;
+    run) dir=results/beyond/${name}_gpu; local res=; [ -d "$dir/checkpoints" ] && res=--resume
+      timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli run "$name" --out "$dir" $res \
+        ${a:+--population $a} --max-minutes "$min" > "logs/$tag.log" 2>&1 ;;
+    *) echo "gpu_paper: unknown item $2"; return 1 ;;
+  esac
+  echo "== $tag rc=$?"; grep -v "Failed to import warp" "logs/$tag.log" | tail -n 6
+  tar czf "$OUT/$tag.tgz" "$dir" "logs/$tag.log" 2>/dev/null
+}
+plan() {  # PLAN 'ITEMS': the items in order; '+' runs items at the same time
+  local p=$1 seq
+  IFS=';' read -ra seq <<< "$2"
+  for s in "${seq[@]}"; do
+    for it in ${s//+/ }; do item "$p" "$it" & done
+    wait
+  done
+}
+( export JAX_PLATFORMS=cpu NEUROMECH_FUSED_TARGET=cpu NUMBA_NUM_THREADS=$CPU_THREADS; plan cpu "$1" ) &
+( plan gpu "$2" ) &
+wait
+ls -la "$OUT"
