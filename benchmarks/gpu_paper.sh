@@ -26,7 +26,7 @@ item() {  # PLAN ITEM: one item, packed into $OUT/<name>.tgz when it stops
       timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli reproduce --stage "$name" --budget "${a:-paper}" \
         --step "$step" --out "${b:-$PB}" --resume --max-minutes "$min" > "logs/$tag.log" 2>&1 ;;
     gen) dir=/tmp/gen_${plan}_${name}_$min; tag="${plan}_gen_${name}_$min"
-      timeout 400 python3 -m experiments.cli run "$name" --backend "$min" --generations "$a" --out "$dir" \
+      timeout 240 python3 -m experiments.cli run "$name" --backend "$min" --generations "$a" --out "$dir" \
         --overwrite > "logs/$tag.log" 2>&1 ;;
     run) dir=results/beyond/${name}_gpu; local res=; [ -d "$dir/checkpoints" ] && res=--resume
       timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli run "$name" --out "$dir" $res \
