@@ -12,8 +12,12 @@
 #   gen:CONFIG:BACKEND:G              `neuromech run CONFIG --backend BACKEND --generations G` into a scratch
 #                                     folder: generation wall times (history.csv wall_s) on this implementation
 #   run:CONFIG:MIN[:POP]              `neuromech run CONFIG --max-minutes MIN` into results/beyond/CONFIG_gpu
-#                                     (--resume where one was carried); items joined by '+' run at the same time
-# e.g. bash benchmarks/gpu_paper.sh 'stage:runner_3ms:7' 'gen:K_search:planar:2;run:human_wide:4+human_default:4'
+#                                     (--resume where one was carried)
+# Items joined by '+' (each a whole item, kind first) run at the same time; ';' separates the steps of a plan.
+# e.g. bash benchmarks/gpu_paper.sh 'stage:runner_3ms:7' 'gen:K_search:planar:2;run:human_wide:4+run:human_default:4'
+# NEUROMECH_COMMIT=<sha> names the commit sent: a .git that came with the tree is set aside (it can be an
+# older one), so that provenance.json records the code that ran (experiments/store/provenance.py)
+[ -n "$NEUROMECH_COMMIT" ] && [ -d .git ] && mv .git /tmp/git_set_aside
 source experiments/device_setup.sh || exit 1
 PB=${PB:-tmp/paper_budget}; CPU_THREADS=${CPU_THREADS:-12}
 mkdir -p logs
