@@ -242,6 +242,27 @@ def _check_smoke_chain(out: Path) -> None:
     assert all(ln.endswith("| smoke |") for ln in listed)
 
 
+def test_a_cut_robustness_stage_resumes_with_the_results_it_has_not_finished(tmp_path, monkeypatch):
+    pipe, out = spec.load(), tmp_path / "paper"
+    st = pipe.stage("robustness")
+    for name in ("staging", "runner_3ms"):
+        (out / name).mkdir(parents=True)
+        (out / name / "config.resolved.json").write_text(json.dumps({"search": "w"}))
+    inputs = {n: out / n for n in ("staging", "runner_3ms")}
+    calls = []
+    monkeypatch.setattr(stages, "_cli", lambda argv: calls.append(argv[1]) or 0)
+    monkeypatch.setattr(stages, "_provenance", lambda *a: None)
+    stages.run_robustness(pipe, st, "cpu", out, inputs)
+    assert calls == [str(inputs["staging"])] * 2 + [str(inputs["runner_3ms"])] * 2  # each, then under the ISAs
+    calls.clear()
+    (out / "runner_3ms" / "best_w.json").write_text("{}")  # runner_3ms ran again since
+    ran = stages.run_robustness(pipe, st, "cpu", out, inputs, resume=True)
+    assert calls == [str(inputs["runner_3ms"])] * 2 and ran["robustness"] == {"staging": 1, "runner_3ms": 1}
+    calls.clear()
+    stages.run_robustness(pipe, st, "cpu", out, inputs)  # without resume, everything again
+    assert len(calls) == 4
+
+
 def test_a_speed_counts_only_where_it_holds_on_the_unseen_courses_and_under_every_isa(tmp_path):
     from experiments.robustness import isa
     from experiments.paper import rows

@@ -260,10 +260,17 @@ def _kind(result: Path) -> tuple[str, bool]:
     return d["search"], bool(d.get("schedule"))
 
 
-def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path]) -> dict:
+ROBUSTNESS_INPUT = "robustness_input.json"  # which upstream state and which commands a robustness folder is of
+
+
+def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, inputs: Mapping[str, Path],
+                   resume: bool = False) -> dict:
     """Each upstream result on unseen courses (constant speeds; a K also through its speed map; speed
     changes on their own schedules) on the budget's implementation of the step, then the same under each
-    CPU ISA of the budget (on the JAX step: the ISA is XLA:CPU's)."""
+    CPU ISA of the budget (on the JAX step: the ISA is XLA:CPU's). Each result's folder ends with
+    robustness_input.json (the result's sha256 and the commands); with `resume`, a result whose file says
+    the same result and the same commands is not run again (the stage's results are independent: a stage cut
+    by a time-limited command continues where it stopped)."""
     bud = pipe.budget(budget_name)
     seeds, conds, isas = str(bud["robustness_seeds"]), ",".join(bud["robustness_conditions"]), list(bud["isas"])
     smap = inputs["speedmap"] / "speedmap.json" if "speedmap" in inputs else None  # a converged map only
@@ -281,12 +288,19 @@ def run_robustness(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, in
         if change:
             jobs.append(["robustness", str(res), "--change", "--out", str(dest), "--seeds", seeds,
                          "--conditions", conds, "--step", _step(bud)])
+        key = {"input": str(res.relative_to(out)), "sha256": sha256(res), "isas": isas,
+               "commands": [[a if not a.startswith(str(out)) else str(Path(a).relative_to(out)) for a in argv]
+                            for argv in jobs]}
+        if resume and (dest / ROBUSTNESS_INPUT).is_file() and json.loads((dest / ROBUSTNESS_INPUT).read_text()) == key:
+            ran[name] = len(jobs)
+            continue
         t0 = time.perf_counter()
         for argv in jobs:
             _cli(argv)
             if isas:
                 _cli([*argv, "--isas", ",".join(isas)])
         _provenance(dest, res, time.perf_counter() - t0, _step(bud))
+        checkpoint.write_json(dest / ROBUSTNESS_INPUT, key)
         ran[name] = len(jobs)
     return {"robustness": ran, "isas": isas, "seeds": seeds, "conditions": list(bud["robustness_conditions"]),
             "step": _step(bud), "isa_step": "jax"}
@@ -311,5 +325,7 @@ def run_stage(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, resume:
             extra = {**extra, "start": dict(stage.budgets[budget_name]["start"])}
     else:
         (out / stage.name).mkdir(parents=True, exist_ok=True)
-        status, extra = "done", TOOLS[stage.kind](pipe, stage, budget_name, out, inputs)
+        tool = TOOLS[stage.kind]
+        status, extra = "done", (tool(pipe, stage, budget_name, out, inputs, resume=resume) if tool is run_robustness
+                                 else tool(pipe, stage, budget_name, out, inputs))
     return _record(out, stage, budget_name, inputs, status, time.perf_counter() - t0, extra)
