@@ -168,6 +168,19 @@ def test_the_committed_reproduction_table_is_what_the_results_give():
     assert "| Table I, C5 Δθ_tgt, acc |" in want and "| §III-A, Fig. 4a: the speed range by w |" in want
 
 
+def test_the_report_of_a_chain_under_way_shows_its_finished_and_unfinished_stages(tmp_path):
+    import shutil
+    out = tmp_path / "paper"
+    shutil.copytree(ROOT / "results" / "paper" / "staging", out / "staging")
+    (out / "runner_3ms").mkdir()
+    for f in ("config.resolved.json", "history.csv", "best_w.json", "best_measures.json"):
+        shutil.copy(ROOT / "results" / "paper" / "runner_3ms" / f, out / "runner_3ms" / f)
+    text = report.render(out, spec.load())
+    assert "| runner_3ms | `results/paper/runner_3ms/` | `staging/best_w.json` | not finished (resumable) |" in text
+    assert "not finished: pop 64" in text and "moved in" not in text.split("## Stages")[1].split("\n## ")[0]
+    assert "| w_sweep | – |" in text  # not run yet
+
+
 def test_a_moved_in_stage_folder_and_only_one_has_a_legacy_entry():
     """experiments/paper/legacy.toml says where a folder came from while the pipeline has not run it: every
     committed stage folder without a stage.json has an entry, and a folder the pipeline made has none."""

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from experiments.configs.config import CONVERGED_MUSCLE_SUBSTEPS
 from experiments.paper import rows as R
-from experiments.paper.spec import Pipeline
+from experiments.paper.spec import BUDGETS, REPO, Pipeline, load
 
 DOC = Path("docs") / "REPRODUCTION.md"
 LEGACY = Path(__file__).resolve().parent / "legacy.toml"
@@ -34,8 +34,9 @@ def _history(res: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-def budget_text(res: Path) -> str:
-    """population × generations run (of those planned), from the folder's own files."""
+def budget_text(res: Path, record: dict | None = None) -> str:
+    """population × generations run (of those planned), from the folder's own files; a stage record
+    (stage.json) gives the generations its budget planned and whether the early-stop rule ended it."""
     f = res / "config.resolved.json"
     if not f.is_file():
         return "–"
@@ -44,7 +45,9 @@ def budget_text(res: Path) -> str:
     if int(cfg["generations"]) == 0 or not hist:
         return f"evaluation (no search), {len(cfg['terrain']['seeds'])} course(s)"
     done = 1 + max(int(r["generation"]) for r in hist)
-    return f"pop {cfg['population']} × {done} of {cfg['generations']} generations"
+    planned = (record or {}).get("generations_planned", cfg["generations"])
+    early = ", ended by the early-stop rule" if (record or {}).get("early_stop") else ""
+    return f"pop {cfg['population']} × {done} of {planned} generations{early}"
 
 
 def changed_inputs(res: Path) -> list[str]:
@@ -78,14 +81,22 @@ def _provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
     sj = res / "stage.json"
     if sj.is_file():
         d = json.loads(sj.read_text())
-        bud = budget_text(res) if (res / "config.resolved.json").is_file() else "–"
+        bud = budget_text(res, d) if (res / "config.resolved.json").is_file() else "–"
         start = "".join(f", started from `{p}`" for p in (d.get("start") or {}).values())
-        return (f"`neuromech reproduce --stage {stage} --budget {d['budget']}`",
+        # a budget run on the other implementation of the step than the pipeline file gives it (--step)
+        own = load().budget(d["budget"]).get("step", "jax") if d["budget"] in BUDGETS else None
+        ran = d.get("step") or ("fused" if d.get("backend") == "fused" else None)  # before stage.json had `step`
+        flag = f" --step {ran}" if ran and own and ran != own else ""
+        return (f"`neuromech reproduce --stage {stage} --budget {d['budget']}{flag}`",
                 f"{d['machine']}, {_minutes(d['wall_s'])}, {d['date']}",
                 f"**{d['budget']}**: {bud}{start}" + ("" if d["status"] == "done" else
                                                      ", stopped by its time budget (`--resume` continues it)"))
-    lg = legacy.get(stage, {})
     hist = _history(res)
+    if out.resolve() != (REPO / "results" / "paper").resolve() or stage not in legacy:
+        # no stage.json and not moved in: a stage `neuromech reproduce` has started and not finished
+        return ("–", "–", f"not finished: {budget_text(res)} so far (`neuromech reproduce --stage {stage} --resume` "
+                          "continues it)")
+    lg = legacy[stage]
     wall = _minutes(max(float(r["wall_s"]) for r in hist)) if hist else lg.get("wall", "–")
     note = f" ({lg['note']})" if lg.get("note") else ""
     return (f"`{lg.get('commands', '–')}`", f"{lg.get('machine', '–')}, {wall}, {lg.get('date', '–')}",
@@ -169,9 +180,10 @@ def implementations(out: Path, pipe: Pipeline) -> list[tuple[str, ...]]:
     figures' and robustness reports' sub-folders, from their provenance.json ("–" where there is none)."""
     from experiments.store import provenance
     folders = [out / st.name for st in pipe.stages if (out / st.name).is_dir()]
-    for tool in ("figures", "robustness"):
-        folders[folders.index(out / tool) + 1:folders.index(out / tool) + 1] = sorted(
-            p for p in (out / tool).iterdir() if p.is_dir()) if (out / tool) in folders else []
+    for tool in ("figures", "robustness"):  # a chain that has not reached them yet has neither
+        if (out / tool) in folders:
+            i = folders.index(out / tool) + 1
+            folders[i:i] = sorted(p for p in (out / tool).iterdir() if p.is_dir())
     rows = []
     for folder in folders:
         f = folder / provenance.PROVENANCE_FILE
@@ -241,7 +253,9 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
             continue
         sj = folder / "stage.json"
         d = json.loads(sj.read_text()) if sj.is_file() else None
-        at = "moved in" if d is None else d["budget"] + ("" if d["status"] == "done" else " (stopped, resumable)")
+        moved = out.resolve() == (REPO / "results" / "paper").resolve() and st.name in legacy
+        at = (("moved in" if moved else "not finished (resumable)") if d is None
+              else d["budget"] + ("" if d["status"] == "done" else " (stopped, resumable)"))
         if d is not None and d.get("start"):  # the budget's own start instead of the inputs
             reads = ", ".join(f"`{p}`" for p in d["start"].values()) + " (this budget's start)"
         lines.append(f"| {st.name} | `{shown_out}/{st.name}/` | {reads} | {at} |")
@@ -260,5 +274,6 @@ def render(out: Path, pipe: Pipeline, shown_out: str = "results/paper") -> str:
 def write(out: Path, doc: Path, pipe: Pipeline) -> Path:
     from optim import checkpoint
     doc.parent.mkdir(parents=True, exist_ok=True)
-    checkpoint.write_atomic(doc, render(out, pipe))
+    shown = out.resolve().relative_to(REPO).as_posix() if out.resolve().is_relative_to(REPO) else out.as_posix()
+    checkpoint.write_atomic(doc, render(out, pipe, shown))
     return doc

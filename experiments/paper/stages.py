@@ -328,4 +328,5 @@ def run_stage(pipe: Pipeline, stage: Stage, budget_name: str, out: Path, resume:
         tool = TOOLS[stage.kind]
         status, extra = "done", (tool(pipe, stage, budget_name, out, inputs, resume=resume) if tool is run_robustness
                                  else tool(pipe, stage, budget_name, out, inputs))
+    extra = {**extra, "step": _step(pipe.budget(budget_name))}  # the implementation it ran on (budget or --step)
     return _record(out, stage, budget_name, inputs, status, time.perf_counter() - t0, extra)
