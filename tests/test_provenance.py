@@ -71,6 +71,17 @@ def test_the_completed_configs_are_what_the_completion_script_writes():
     assert complete_results.main(check=True) == 0  # nothing left to complete or rewrite
 
 
+def test_completion_rewrites_only_the_provenance_it_wrote():
+    """A provenance.json a run wrote stays, even where a key of it was set after the run (as results/paper/table1's
+    code commit, set by hand when the run could not read it); the reconstructed ones are the script's own."""
+    runner = provenance.read(ROOT / "results" / "paper" / "runner_3ms")  # reconstructed by the script
+    assert complete_results.written_here(runner) and "plant.device" in runner["reconstructed"]
+    run = {**runner, "reconstructed": ["plant.code"], "notes": "plant.code set after the run: the tree sent was abc123"}
+    assert not complete_results.written_here(run)
+    assert not complete_results.written_here({**runner, "reconstructed": [], "notes": ""})
+    assert not complete_results.written_here(None)
+
+
 def test_the_staging_result_runs_on_the_one_muscle_update_it_was_found_on():
     cfg = results.read_config(ROOT / "tests" / "data" / "staging_coarse")  # results/paper/staging until 2026-12-22
     assert cfg.muscle_substeps == 1 and cfg.substeps == 1 and cfg.env_kwargs()["muscle_substeps"] == 1

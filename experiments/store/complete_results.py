@@ -1,6 +1,6 @@
 """One-off (re-runnable): complete the committed results' stored configs and write their provenance.json.
 
-    python experiments/store/complete_results.py [--check]
+    python -m experiments.store.complete_results [--check]
 
 Results committed before `experiments.store.provenance` existed lack two things:
 1. Config keys added after they ran. `results.read_config` refuses a stored config that lacks a key
@@ -144,6 +144,15 @@ def jax_version(commit: str) -> str | None:
     return None
 
 
+NOTES_START = "made before provenance.json existed"  # how the notes of a provenance.json written here begin
+
+
+def written_here(prov: dict | None) -> bool:
+    """Whether a provenance.json was written by this script (which may write it again): one a run wrote is
+    never replaced, even one with a key set after the run (its `reconstructed` names that key)."""
+    return prov is not None and str(prov.get("notes", "")).startswith(NOTES_START)
+
+
 def provenance_of(folder: str, cfg, notes: list[str]) -> dict:
     commit, device, dots, wall, source = RECONSTRUCTED[folder]
     full = git("rev-parse", commit)
@@ -160,7 +169,7 @@ def provenance_of(folder: str, cfg, notes: list[str]) -> dict:
                  "searches": cfg.n_search, "wall_s": wall_s, "machine": device["kind"], "runs": []},
         "reconstructed": ["plant.code", "plant.contact", "plant.dot_precision", "plant.device", "plant.jax",
                           "cost.wall_s", "cost.machine", *[f"config.{n.split(' = ')[0]}" for n in notes]],
-        "notes": (f"made before provenance.json existed; reconstructed by experiments/complete_results.py: code = the "
+        "notes": (f"{NOTES_START}; reconstructed by experiments/complete_results.py: code = the "
                   f"commit that stored the result (the run used its code or its parent's), contact from the commit "
                   f"order (after {CONTACT_FIX}), device, dots and wall time from {source}; wall_s of history.csv "
                   f"where it has rows; config_filled: the stored config's keys filled with the values it ran with"),
@@ -202,11 +211,12 @@ def main(check: bool = False) -> int:
                 ent["source"] = [stored_path(x) for x in s] if isinstance(s, list) else stored_path(s)
             files[man] = json.dumps(m, indent=2) + "\n"
         old_prov = provenance.read(res)
+        ours = written_here(old_prov)
         prov = provenance_of(folder, cfg, notes)
-        if old_prov is not None and old_prov.get("reconstructed"):  # keep what an earlier completion filled
+        if ours:  # keep what an earlier completion filled
             prov["config_filled"] = old_prov.get("config_filled", []) + notes
             prov["reconstructed"] = list(dict.fromkeys(old_prov["reconstructed"] + prov["reconstructed"]))
-        if old_prov is None or old_prov.get("reconstructed"):  # a provenance a run wrote is never replaced
+        if old_prov is None or ours:
             files[res / provenance.PROVENANCE_FILE] = provenance.text(prov)
         for p, text in files.items():
             if not p.is_file() or p.read_text() != text:
