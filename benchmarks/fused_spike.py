@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     ns = fc.namespace(lambda f: numba.njit(f, error_model="numpy",  # as compile.cpu builds them
                                            inline="always" if f.__name__ in fc.INLINE_CPU else "never"))
     LCE, ACT, LMTU, LDOT, STIMM = (ns[k] for k in ("LCE", "ACT", "LMTU", "LDOT", "STIMM"))
-    adv, consts, n_wk = ns["advance_muscles"], ns["muscle_consts"], ns["N_WK"]
+    adv, consts, n_wk, n_wf = ns["advance_muscles"], ns["muscle_consts"], ns["N_WK"], ns["N_WF"]
     MM, RR, AN, BN, AT, BT, MU, JJ = (ns[k] for k in ("MM", "RR", "AN", "BN", "AT", "BT", "MU", "JJ"))
     imp, VN, n_wi = ns["implicit_step"], ns["VN"], ns["N_WI"]
     dt, n_sub = pc.dt, pc.muscle_substeps
@@ -61,7 +61,8 @@ def main(argv=None) -> int:
     def nb_muscles(cf, l_ce, act, stim, l_mtu, l_dot, iters):
         for b in numba.prange(l_ce.shape[0]):
             wk = np.zeros(n_wk)
-            consts(cf, wk)
+            wf = np.zeros(n_wf, np.float32)
+            consts(cf, wk, wf)
             for k in range(18):
                 wk[LCE + k] = l_ce[b, k]
                 wk[ACT + k] = act[b, k]
@@ -70,7 +71,7 @@ def main(argv=None) -> int:
             for it in range(iters):
                 for k in range(18):
                     wk[LMTU + k] = l_mtu[b, k] + 1e-4 * ((it % 7) - 3)
-                adv(cf, n_sub, dt, STIMM, wk)
+                adv(cf, n_sub, dt, STIMM, wk, wf)
             for k in range(18):
                 l_ce[b, k] = wk[LCE + k]
                 act[b, k] = wk[ACT + k]

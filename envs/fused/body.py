@@ -5,11 +5,12 @@ Plain Python over flat arrays, no allocation, no NumPy calls beyond scalars: `en
 compiles the same source with numba for the CPU (`@njit`) and for NVIDIA GPUs (`@cuda.jit(device=True)`),
 so there is one copy of the physics per implementation (the JAX modules in `neuromech/` are the
 definition; this is the same model written per member). Every function mirrors one JAX function, named
-in its docstring; arithmetic is float64 on values read from float32 state (the kernel stores the state
-in float32 after every step, as the JAX plant does).
+in its docstring; arithmetic is float64 (the muscle law float32, `envs.fused.muscles`) on values read
+from float32 state (the kernel stores the state in float32 after every step, as the JAX plant does).
 
 Layouts (flat, row-major): consts `cf` (float64) and `ci` (int64) at the offsets of `envs.fused.layout`;
-the member's scratch `wk` (float64) and `wi` (int64) at the offsets below.
+the member's scratch `wk` (float64) and `wi` (int64) at the offsets below, and the muscle law's float32
+scratch `wf` at those of `envs.fused.muscles`.
 """
 from __future__ import annotations
 
@@ -35,27 +36,20 @@ BT = _s("BT", 4)
 MU = _s("MU", 4)
 SL = _s("SL", 6)  # stop signs
 ANCH = _s("ANCH", 4)  # latched anchors
-# Per-muscle rows k = 9 leg + m hold NL >= 18 lanes: the muscle loops run over all NL (a whole number of
-# 4-wide float64 SIMD vectors, no scalar remainder); lanes 18.. repeat muscles 0.. (`_pad`) and are unused.
-NL = 20
-LMTU = _s("LMTU", NL)
-LDOT = _s("LDOT", NL)
-FMTU = _s("FMTU", NL)  # MuscleOut of the last muscle update
-FCE = _s("FCE", NL)
-LCN = _s("LCN", NL)
-VCN = _s("VCN", NL)
-VCE = _s("VCE", NL)
-FSUM = _s("FSUM", NL)
-LCE = _s("LCE", NL)  # muscle state during the substeps
-ACT = _s("ACT", NL)
-MK = _s("MK", 6 * NL)  # per-muscle constants (`muscle_consts`): l_opt, 1/l_opt, 1/l_slack, f_max, v_max l_opt, 0.05 l_opt
-MK_LOPT, MK_RLOPT, MK_RLSL, MK_FMAX, MK_SCALE, MK_LMIN = (MK + NL * i for i in range(6))
-LMS = _s("LMS", NL)  # the substep's MTU length
-MSTIM = _s("MSTIM", NL)  # the stimulations the muscles advance under (at a fixed offset: SIMD needs it)
-OBL = _s("OBL", NL)  # l_ce and act of a state to observe
+# Per-muscle rows k = 9 leg + m (18,), float64 as the rest of wk; the muscle law itself runs on float32
+# rows of SIMD lanes in the member's float32 scratch wf (`envs.fused.muscles`, `F_*`).
+LMTU = _s("LMTU", 18)
+LDOT = _s("LDOT", 18)
+FMTU = _s("FMTU", 18)  # MuscleOut of the last muscle update
+FCE = _s("FCE", 18)
+LCN = _s("LCN", 18)
+VCN = _s("VCN", 18)
+VCE = _s("VCE", 18)
+FSUM = _s("FSUM", 18)
+LCE = _s("LCE", 18)  # muscle state before and after the substeps
+ACT = _s("ACT", 18)
 RARM = _s("RARM", 54)  # (leg, muscle, joint) moment arms of this step's angles (`mtu_geometry`)
 SREF = _s("SREF", 27)  # (muscle, joint) sin(s (phi_ref - phi_max)), a constant of the length integral
-OBA = _s("OBA", NL)
 MM = _s("MM", 81)  # mass matrix
 BIAS = _s("BIAS", 9)
 JB = _s("JB", 126)  # (7 bodies, [x, z], 9) CoM jacobians

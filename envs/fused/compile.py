@@ -46,6 +46,7 @@ def _source_hash() -> str:
     import importlib
     import sys
     import numba
+    import numpy as np
     h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
 
     def code(c):  # bytecode, names and constants (marshal's bytes depend on reference counts)
@@ -60,7 +61,7 @@ def _source_hash() -> str:
             if isinstance(v, types.FunctionType) and v.__module__ == mod.__name__:
                 h.update(k.encode())
                 code(v.__code__)
-            elif isinstance(v, (bool, int, float, str, tuple)):
+            elif isinstance(v, (bool, int, float, str, tuple, np.generic)):  # np.float32 constants too
                 h.update(f"{m}.{k}={v!r}".encode())
             elif isinstance(v, frozenset):
                 h.update(f"{m}.{k}={sorted(map(repr, v))}".encode())
@@ -76,9 +77,10 @@ def run_cpu(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, RE,
         wi = np.zeros(N_WI, np.int64)  # noqa: F821
         q = np.zeros(9)  # noqa: F821
         v = np.zeros(9)  # noqa: F821
+        wf = np.zeros(N_WF, np.float32)  # noqa: F821
         c = COL[b]
         rollout_member(cf, ci, W[b], DC[b], VT[c], SS[c], WS[c], WE[c], PF[c], PS[c], PE[c], TER[c], S,  # noqa: F821
-                       SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi)
+                       SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi, wf)
 
 
 @functools.lru_cache(maxsize=None)
@@ -126,14 +128,17 @@ def kernel_gpu(cf, ci, W, DC, COL, VT, SS, WS, WE, PF, PS, PE, TER, SF, SI, RA, 
     wi = cuda.local.array(N_WI, np.int64)  # noqa: F821
     q = cuda.local.array(9, np.float64)  # noqa: F821
     v = cuda.local.array(9, np.float64)  # noqa: F821
+    wf = cuda.local.array(N_WF, np.float32)  # noqa: F821
     for i in range(N_WK):  # noqa: F821
         wk[i] = 0.0
     for i in range(N_WI):  # noqa: F821
         wi[i] = 0
+    for i in range(N_WF):  # noqa: F821
+        wf[i] = 0.0
     S = VT.shape[1]
     c = COL[b]
     rollout_member(cf, ci, W[b], DC[b], VT[c], SS[c], WS[c], WE[c], PF[c], PS[c], PE[c], TER[c], S,  # noqa: F821
-                   SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi)
+                   SF[b], SI[b], RA[b], RE[b], MF[b], MI[b], n_steps, q, v, wk, wi, wf)
 
 
 @functools.lru_cache(maxsize=None)

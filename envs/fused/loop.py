@@ -15,7 +15,7 @@ import numpy as np
 from envs.fused.body import (
     ACT, ANCH, FMTU, FN, FSUM, FT, JHX, LCE, LCN, P, PHI, PV, RR, SL, STICK_N, TAU, TOUCH_N, VCN, VN, BIAS,
     chain_angles, contact_law, inner, limit_law, points, terrain_height)
-from envs.fused.muscles import advance_muscles, joint_torques, mtu_geometry, muscle_consts, observe_state
+from envs.fused.muscles import N_WF, advance_muscles, joint_torques, mtu_geometry, muscle_consts, observe_state
 from envs.fused.solve import build_rows, implicit_step, mass_bias
 from envs.fused.ctrl import SAMPLE, SENS, STIM, STIMM, STN, control, met_power, WK_CTRL, WI_CTRL
 from envs.fused.layout import (
@@ -39,9 +39,10 @@ def _ring_row(r0, d, n):
     return r + n if r < 0 else r
 
 
-def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, mf, mi, q, v, wk, wi):
+def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, mf, mi, q, v, wk, wi, wf):
     """One closed-loop step of a member that has not fallen (`envs.step.step`). w_all (n_w, 64): one w,
-    or one per target segment; dc (5,); the scenario's (S,) arrays and terrain; the member's rows."""
+    or one per target segment; dc (5,); the scenario's (S,) arrays and terrain; the member's rows; its
+    scratch q, v, wk (float64), wi (int64), wf (float32, the muscle law's)."""
     t = si[SI_T]
     dt = cf[C_DT]
     dt32 = np.float32(dt)
@@ -64,7 +65,7 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
     contact_law(cf, ter, sf[S_ANCHOR:S_ANCHOR + 4], si[SI_STICK:SI_STICK + 4], si[SI_TOUCH:SI_TOUCH + 4],
                 sf[S_GRF:S_GRF + 8], wk, wi)
     mtu_geometry(cf, wk)
-    observe_state(cf, sf[S_LCE:S_LCE + 18], sf[S_ACT:S_ACT + 18], wk)
+    observe_state(cf, sf[S_LCE:S_LCE + 18], sf[S_ACT:S_ACT + 18], wk, wf)
 
     # the sensor sample, the afferent ring (step._sensor_sample, delay.write / read)
     fz0 = sf[S_GRF + 1] + sf[S_GRF + 3]
@@ -117,7 +118,7 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
     for k in range(18):
         wk[LCE + k] = sf[S_LCE + k]
         wk[ACT + k] = sf[S_ACT + k]
-    advance_muscles(cf, ci[I_N_MUS_SUB], dt, STIMM, wk)
+    advance_muscles(cf, ci[I_N_MUS_SUB], dt, STIMM, wk, wf)
     joint_torques(cf, FSUM, wk)
     for i in range(3):
         wk[TAUQ + i] = 0.0
@@ -169,12 +170,12 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
 
 
 def rollout_member(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, mf, mi, n_steps,
-                   q, v, wk, wi):
+                   q, v, wk, wi, wf):
     """n_steps closed-loop steps of one member; a member that is (or falls) down stops, its step count
     still advancing as the JAX scan's."""
-    muscle_consts(cf, wk)
+    muscle_consts(cf, wk, wf)
     for k in range(n_steps):
         if si[SI_DONE] != 0:
             si[SI_T] += n_steps - k
             return
-        step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, mf, mi, q, v, wk, wi)
+        step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, mf, mi, q, v, wk, wi, wf)

@@ -1,21 +1,23 @@
 """Scalar device functions of the fused step, part 1b: the 18 MTUs (`neuromech.muscles`): geometry, the
 velocity law, the substeps, the joint torques.
 
-Same conventions as `envs.fused.body`, whose scratch offsets they use. The muscle loops run over the
-NL lanes of contiguous per-muscle rows (`body.NL`, a whole number of 4-wide float64 vectors) with no
-data-dependent branch around arithmetic, so that the CPU build turns them into SIMD code
-(`envs.fused.compile.INLINE_CPU` inlines the law into them); the GPU build runs the same loops in a thread.
+Same conventions as `envs.fused.body`, whose scratch offsets they use. The geometry and the joint
+torques are float64 on wk; the muscle law and the substeps run in float32, the JAX plant's precision, over
+the NF lanes of contiguous per-muscle rows of the float32 scratch wf (`F_*` below: a whole number of
+8-wide float32 AVX2 vectors) with no data-dependent branch around arithmetic, so that the CPU build turns
+them into SIMD code (`envs.fused.compile.INLINE_CPU` inlines the law into them); the GPU build runs the
+same loops in a thread.
 """
 from __future__ import annotations
 
 import math
 
-from envs.fused.body import (
-    ACT, FCE, FMTU, FSUM, LCE, LCN, LDOT, LMS, LMTU, MK_FMAX, MK_LMIN, MK_LOPT, MK_RLOPT, MK_RLSL, MK_SCALE,
-    MSTIM, NL, OBA, OBL, PHI, RARM, RATE, SREF, TAU, VCE, VCN)
+import numpy as np
+
+from envs.fused.body import ACT, FCE, FMTU, FSUM, LCE, LCN, LDOT, LMTU, PHI, RARM, RATE, SREF, TAU, VCE, VCN
 from envs.fused.layout import (
     C_ACT_COEF, C_MTU, C_MTU_A, C_MTU_PMAX, C_MTU_PREF, C_MTU_RHO, C_MTU_RMAX, C_MTU_S, C_MUS_EPS, C_MUS_K,
-    C_MUS_LOGC, C_MUS_N, C_MUS_W, F_GUARD, MTU_FMAX, MTU_LOPT, MTU_LSLACK, MTU_VMAX)
+    C_MUS_LOGC, C_MUS_N, C_MUS_W, F_GUARD, MTU_FMAX, MTU_LOPT, MTU_LSLACK, MTU_VMAX, alloc_scratch)
 
 
 # ------------------------------------------------------------------ muscles (neuromech.muscles)
@@ -68,70 +70,114 @@ def joint_torques(cf, f_off, wk):
             wk[TAU + 3 * leg + j] = t
 
 
-def _sq_pos(x):
-    return x * x if x > 0.0 else 0.0
+# ------------------------------------------------------------------ the muscle law in float32 lanes
+# The law runs on float32 rows of NF lanes in the member's float32 scratch wf (3 whole 8-wide AVX2 vectors;
+# lanes 18.. repeat muscles 0..): the JAX plant's own precision (its state and arithmetic are float32),
+# twice the lanes of float64. Every constant of the law is a float32 (`F1` ...): numba types a float
+# literal as float64, and one float64 operand would widen the loop back to 4 lanes.
+NF = 24
+_f = alloc_scratch()
+F_LMTU = _f("LMTU", NF)  # MTU length at the step's start, its rate, the stimulations
+F_LDOT = _f("LDOT", NF)
+F_STIM = _f("STIM", NF)
+F_LCE = _f("LCE", NF)  # the state during the substeps
+F_ACT = _f("ACT", NF)
+F_LMS = _f("LMS", NF)  # the substep's MTU length
+F_FSUM = _f("FSUM", NF)
+F_FMTU = _f("FMTU", NF)  # MuscleOut of the last observe
+F_FCE = _f("FCE", NF)
+F_LCN = _f("LCN", NF)
+F_VCN = _f("VCN", NF)
+F_VCE = _f("VCE", NF)
+FK = _f("K", 5 * NF)  # per-muscle constants (`muscle_consts`): 1/l_opt, 1/l_slack, f_max, v_max l_opt, 0.05 l_opt
+FK_RLOPT, FK_RLSL, FK_FMAX, FK_SCALE, FK_LMIN = (FK + NF * i for i in range(5))
+N_WF = _f.size
 
-
-EXP_FLOOR = -40.0  # exp_neg(x) = exp(max(x, EXP_FLOOR)): f_L below e^-40 = 4e-18 changes no force (see exp_neg)
+F0 = np.float32(0.0)
+F1 = np.float32(1.0)
+F2 = np.float32(2.0)
+F3 = np.float32(3.0)
+F_GUARD32 = np.float32(F_GUARD)
+FV_K2 = np.float32(7.56)  # the lengthening branch's slope factor (muscles.inverse_fv)
+FV_TAIL = np.float32(0.01)  # the slope of the linear tail beyond N
+EXP_FLOOR = np.float32(-40.0)  # exp_neg(x) = exp(max(x, EXP_FLOOR)): f_L below e^-40 = 4e-18 changes no force
+LOG2E = np.float32(1.0 / math.log(2.0))
+LN2_HI = np.float32(0.693359375)  # ln 2 = LN2_HI + LN2_LO, LN2_HI exact in 9 bits: n LN2_HI is exact
+LN2_LO = np.float32(math.log(2.0) - 0.693359375)
+ROUND32 = np.float32(12582912.0)  # 1.5 * 2^23: (y + ROUND32) - ROUND32 is y rounded to an integer (|y| < 2^22)
+EXP_C = tuple(np.float32(1.0 / math.factorial(i)) for i in range(8))
+P2_32, P2_16, P2_8, P2_4, P2_2, P2_1 = (np.float32(2.0 ** -b) for b in (32, 16, 8, 4, 2, 1))
+B32, B16, B8, B4, B2 = (np.float32(b) for b in (32, 16, 8, 4, 2))
 
 
 def exp_neg(x):
-    """exp(x) for x <= 0 in plain arithmetic (a loop of these becomes SIMD code; a libm call does not):
-    exp(x / 64) by its Taylor series to degree 14 (in Estrin's form: a short dependency chain), squared
-    six times; relative error below 1e-13 on [EXP_FLOOR, 0]. Used for the force-length factor
-    f_L = exp(ln c |u|^3), ln c = -3.0: the floor is reached only where |u| > (40 / 3.0)^(1/3) = 2.37
-    widths, and only on the long side (l_ce >= 0.05 l_opt keeps u >= -1.7); there f_PE = u^2 >= 5.6
-    exceeds A f_L (< 4.3e-18) by 1e18, and A f_L f_V F_max is below 1e-14 N per unit of f_V."""
-    y = max(x, EXP_FLOOR) * (1.0 / 64.0)
-    y2 = y * y
-    y4 = y2 * y2
-    y8 = y4 * y4
-    q0 = (1.0 + y) + (1.0 / 2.0 + y * (1.0 / 6.0)) * y2
-    q1 = (1.0 / 24.0 + y * (1.0 / 120.0)) + (1.0 / 720.0 + y * (1.0 / 5040.0)) * y2
-    q2 = (1.0 / 40320.0 + y * (1.0 / 362880.0)) + (1.0 / 3628800.0 + y * (1.0 / 39916800.0)) * y2
-    q3 = (1.0 / 479001600.0 + y * (1.0 / 6227020800.0)) + (1.0 / 87178291200.0) * y2
-    p = (q0 + q1 * y4) + (q2 + q3 * y4) * y8
-    p = p * p
-    p = p * p
-    p = p * p
-    p = p * p
-    p = p * p
-    return p * p
+    """exp(x) in float32 for x <= 0 in plain float32 arithmetic (a loop of these becomes SIMD code; a
+    libm call does not): x = n ln 2 + r with n = round(x / ln 2) <= 0 and |r| <= ln 2 / 2 (the
+    subtraction in two parts, exact), exp(r) by its Taylor series to degree 7 (truncation below 8e-9
+    relative, under float32's rounding 6e-8), and 2^n from the 6 binary digits of -n (0 <= -n <= 58:
+    products of exact powers of two, compares and selects, no bit access to the float). Within a few
+    float32 ulp on [EXP_FLOOR, 0]. Used for the force-length factor f_L = exp(ln c |u|^3), ln c = -3.0:
+    the floor is reached only where |u| > (40 / 3.0)^(1/3) = 2.37 widths, and only on the long side
+    (l_ce >= 0.05 l_opt keeps u >= -1.7); there f_PE = u^2 >= 5.6 exceeds A f_L (< 4.3e-18) by 1e18,
+    and A f_L f_V F_max is below 1e-14 N per unit of f_V."""
+    x = max(x, EXP_FLOOR)
+    n = (x * LOG2E + ROUND32) - ROUND32
+    r = (x - n * LN2_HI) - n * LN2_LO
+    r2 = r * r
+    p = ((EXP_C[0] + r) + (EXP_C[2] + r * EXP_C[3]) * r2) + ((EXP_C[4] + r * EXP_C[5]) + (EXP_C[6] + r * EXP_C[7]) * r2) * (r2 * r2)
+    m = -n
+    t = m >= B32
+    m = m - B32 if t else m
+    p = p * P2_32 if t else p
+    t = m >= B16
+    m = m - B16 if t else m
+    p = p * P2_16 if t else p
+    t = m >= B8
+    m = m - B8 if t else m
+    p = p * P2_8 if t else p
+    t = m >= B4
+    m = m - B4 if t else m
+    p = p * P2_4 if t else p
+    t = m >= B2
+    m = m - B2 if t else m
+    p = p * P2_2 if t else p
+    return p * P2_1 if m >= F1 else p
 
 
 def f_se(l, l_mtu, rlsl, reps):
     """`muscles.f_se` at CE length l (m) and MTU length l_mtu (m), normalised; rlsl = 1 / l_slack,
-    reps = 1 / eps_ref."""
-    x = ((l_mtu - l) * rlsl - 1.0) * reps
-    return x * x if x > 0.0 else 0.0
+    reps = 1 / eps_ref (float32)."""
+    x = ((l_mtu - l) * rlsl - F1) * reps
+    return x * x if x > F0 else F0
 
 
-def _pad(wk, off):
-    """Fills the unused lanes 18..NL-1 of the row wk[off:] with muscles 0.. (finite, typical values)."""
-    for k in range(18, NL):
-        wk[off + k] = wk[off + k - 18]
+def _pad(wf, off):
+    """Fills the unused lanes 18..NF-1 of the row wf[off:] with muscles 0.. (finite, typical values)."""
+    for k in range(18, NF):
+        wf[off + k] = wf[off + k - 18]
 
 
-def muscle_consts(cf, wk):
-    """The per-muscle constants as rows of NL lanes in wk[MK:] (`MK_*`), so that the muscle loops run over
-    k on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant, and the
-    geometry's constant wk[SREF]. Once per member, before its first step (`envs.fused.loop.rollout_member`)."""
-    for k in range(NL):
+def muscle_consts(cf, wk, wf):
+    """The per-muscle constants as float32 rows of NF lanes in wf[FK:] (`FK_*`), so that the muscle loops
+    run over k on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant,
+    and the geometry's constant wk[SREF]. Once per member, before its first step
+    (`envs.fused.loop.rollout_member`)."""
+    for k in range(NF):
         m = k % 9
         lopt = cf[C_MTU + MTU_LOPT * 9 + m]
-        wk[MK_LOPT + k] = lopt
-        wk[MK_RLOPT + k] = 1.0 / lopt
-        wk[MK_RLSL + k] = 1.0 / cf[C_MTU + MTU_LSLACK * 9 + m]
-        wk[MK_FMAX + k] = cf[C_MTU + MTU_FMAX * 9 + m]
-        wk[MK_SCALE + k] = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
-        wk[MK_LMIN + k] = 0.05 * lopt
+        wf[FK_RLOPT + k] = 1.0 / lopt
+        wf[FK_RLSL + k] = 1.0 / cf[C_MTU + MTU_LSLACK * 9 + m]
+        wf[FK_FMAX + k] = cf[C_MTU + MTU_FMAX * 9 + m]
+        wf[FK_SCALE + k] = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
+        wf[FK_LMIN + k] = 0.05 * lopt
     for o in range(27):
         s = cf[C_MTU_S + o]
         wk[SREF + o] = math.sin(s * (cf[C_MTU_PREF + o] - cf[C_MTU_PMAX + o])) if s != 0.0 else 0.0
 
 
 def velocity(l, l_mtu, act, rlopt, rlsl, scale, w, rw, rw2, reps, logc, K, N):
-    """`muscles._velocity` of one muscle and its derivative in l_ce: (v m/s, dv/dl 1/s, f_se, f_l, f_v).
+    """`muscles._velocity` of one muscle and its derivative in l_ce: (v m/s, dv/dl 1/s, f_se, f_l, f_v),
+    every argument and result float32.
 
     l, l_mtu m, act 1; rlopt = 1 / l_opt, rlsl = 1 / l_slack (1/m), scale = v_max l_opt (m/s); the shape
     constants w, 1/w, 2/w, 1/eps_ref, ln c, K, N. Written without data-dependent branches (each case
@@ -139,114 +185,131 @@ def velocity(l, l_mtu, act, rlopt, rlsl, scale, w, rw, rw2, reps, logc, K, N):
     becomes SIMD code; the same arithmetic as the JAX law up to the rounding of x / c against x (1/c)."""
     # every `x if c else y` below selects between two computed values (no branch around arithmetic)
     l_n = l * rlopt
-    xse = ((l_mtu - l) * rlsl - 1.0) * reps
-    xs = xse if xse > 0.0 else 0.0  # f_se = x^2 for x > 0
+    xse = ((l_mtu - l) * rlsl - F1) * reps
+    xs = xse if xse > F0 else F0  # f_se = x^2 for x > 0
     fse = xs * xs
-    dfse = -2.0 * xs * rlsl * reps
-    u = (l_n - 1.0) * rw
+    dfse = -F2 * xs * rlsl * reps
+    u = (l_n - F1) * rw
     au = abs(u)
     fl = exp_neg(logc * au * au * au)
-    dfl = fl * logc * 3.0 * au * u * rw * rlopt  # |u| u = |u|^2 sign(u)
-    up = u if u > 0.0 else 0.0  # f_pe = u^2 for u > 0
+    dfl = fl * logc * F3 * au * u * rw * rlopt  # |u| u = |u|^2 sign(u)
+    up = u if u > F0 else F0  # f_pe = u^2 for u > 0
     fpe = up * up
-    dfpe = 2.0 * up * rw * rlopt
-    xbe = ((1.0 - w) - l_n) * rw2
-    xb = xbe if xbe > 0.0 else 0.0  # f_be = x^2 for x > 0
+    dfpe = F2 * up * rw * rlopt
+    xbe = ((F1 - w) - l_n) * rw2
+    xb = xbe if xbe > F0 else F0  # f_be = x^2 for x > 0
     fbe = xb * xb
-    dfbe = -2.0 * xb * rw2 * rlopt
+    dfbe = -F2 * xb * rw2 * rlopt
     den0 = act * fl + fpe
     dden0 = act * dfl + dfpe
-    guard = den0 > F_GUARD
-    den = den0 if guard else F_GUARD
-    dden = dden0 if guard else 0.0
-    rden = 1.0 / den
+    guard = den0 > F_GUARD32
+    den = den0 if guard else F_GUARD32
+    dden = dden0 if guard else F0
+    rden = F1 / den
     fv = (fse + fbe) * rden
     dfv = ((dfse + dfbe) - fv * dden) * rden
     # inverse force-velocity: shortening (fv <= 1), lengthening (1 < fv <= N), the linear tail (fv > N)
-    low = fv <= 1.0
-    d1 = 1.0 + K * fv
-    d2 = (N - 1.0) + 7.56 * K * (N - fv)
+    low = fv <= F1
+    d1 = F1 + K * fv
+    d2 = (N - F1) + FV_K2 * K * (N - fv)
     d = d1 if low else d2
-    rd = 1.0 / d
-    inv0 = (fv - 1.0) * rd
-    n2 = d2 + 7.56 * K * (fv - 1.0)
-    num = (1.0 + K) if low else n2
+    rd = F1 / d
+    inv0 = (fv - F1) * rd
+    n2 = d2 + FV_K2 * K * (fv - F1)
+    num = (F1 + K) if low else n2
     dinv0 = num * rd * rd
     tail = fv > N
-    inv1 = 1.0 + 0.01 * (fv - N)
+    inv1 = F1 + FV_TAIL * (fv - N)
     inv = inv1 if tail else inv0
-    dinv = 0.01 if tail else dinv0
+    dinv = FV_TAIL if tail else dinv0
     return inv * scale, dinv * dfv * scale, fse, fl, fv
 
 
-def observe_all(cf, l_off, a_off, lm_off, wk):
-    """`muscles.observe` of all muscles from l_ce wk[l_off:] m and activations wk[a_off:] at the MTU
-    lengths wk[lm_off:] (rows of NL lanes, padded) into the MuscleOut rows of wk (FMTU, FCE, LCN, VCN, VCE)."""
+def _law_consts(cf):
+    """The law's shape constants as float32: w, 1/w, 2/w, 1/eps_ref, ln c, K, N."""
     w = cf[C_MUS_W]
-    rw, rw2, reps = 1.0 / w, 2.0 / w, 1.0 / cf[C_MUS_EPS]
-    logc, K, N = cf[C_MUS_LOGC], cf[C_MUS_K], cf[C_MUS_N]
-    for k in range(NL):
-        l = wk[l_off + k]
-        a = wk[a_off + k]
-        rlopt = wk[MK_RLOPT + k]
-        v, _, fse, fl, fv = velocity(l, wk[lm_off + k], a, rlopt, wk[MK_RLSL + k], wk[MK_SCALE + k],
+    return (np.float32(w), np.float32(1.0 / w), np.float32(2.0 / w), np.float32(1.0 / cf[C_MUS_EPS]),
+            np.float32(cf[C_MUS_LOGC]), np.float32(cf[C_MUS_K]), np.float32(cf[C_MUS_N]))
+
+
+def observe_all(cf, l_off, a_off, lm_off, wk, wf):
+    """`muscles.observe` of all muscles from l_ce wf[l_off:] m and activations wf[a_off:] at the MTU
+    lengths wf[lm_off:] (float32 rows of NF lanes, padded) into the float32 MuscleOut rows of wf
+    (F_FMTU, F_FCE, F_LCN, F_VCN, F_VCE), then into the float64 rows of wk (FMTU, FCE, LCN, VCN, VCE)."""
+    w, rw, rw2, reps, logc, K, N = _law_consts(cf)
+    for k in range(NF):
+        l = wf[l_off + k]
+        a = wf[a_off + k]
+        rlopt = wf[FK_RLOPT + k]
+        v, _, fse, fl, fv = velocity(l, wf[lm_off + k], a, rlopt, wf[FK_RLSL + k], wf[FK_SCALE + k],
                                      w, rw, rw2, reps, logc, K, N)
-        fmax = wk[MK_FMAX + k]
-        wk[FMTU + k] = fse * fmax
-        wk[FCE + k] = a * fl * fv * fmax
-        wk[LCN + k] = l * rlopt
-        wk[VCN + k] = v * rlopt
-        wk[VCE + k] = v
+        fmax = wf[FK_FMAX + k]
+        wf[F_FMTU + k] = fse * fmax
+        wf[F_FCE + k] = a * fl * fv * fmax
+        wf[F_LCN + k] = l * rlopt
+        wf[F_VCN + k] = v * rlopt
+        wf[F_VCE + k] = v
+    for k in range(18):
+        wk[FMTU + k] = wf[F_FMTU + k]
+        wk[FCE + k] = wf[F_FCE + k]
+        wk[LCN + k] = wf[F_LCN + k]
+        wk[VCN + k] = wf[F_VCN + k]
+        wk[VCE + k] = wf[F_VCE + k]
 
 
-def observe_state(cf, l_ce, act, wk):
+def observe_state(cf, l_ce, act, wk, wf):
     """`muscles.observe` of the stored state l_ce (18,) m, act (18,) (float32 rows) at wk[LMTU]."""
     for k in range(18):
-        wk[OBL + k] = l_ce[k]
-        wk[OBA + k] = act[k]
-    _pad(wk, OBL)
-    _pad(wk, OBA)
-    _pad(wk, LMTU)
-    observe_all(cf, OBL, OBA, LMTU, wk)
+        wf[F_LCE + k] = l_ce[k]
+        wf[F_ACT + k] = act[k]
+        wf[F_LMTU + k] = wk[LMTU + k]
+    for off in (F_LCE, F_ACT, F_LMTU):
+        _pad(wf, off)
+    observe_all(cf, F_LCE, F_ACT, F_LMTU, wk, wf)
 
 
-def advance_muscles(cf, n_sub, h, stim_off, wk):
+def advance_muscles(cf, n_sub, h, stim_off, wk, wf):
     """`physics._advance_muscles` (n_sub >= 2) or `muscles.advance` (n_sub = 1) from wk[LCE], wk[ACT]
     under the stimulations wk[stim_off:]: the activation lag exact over h/n, l_ce by the linearly implicit
     Euler step at the MTU length predicted for the substep's end. Leaves the state in wk[LCE], wk[ACT],
-    the last MuscleOut in its rows and the mean tendon force in wk[FSUM]. The substeps are the outer
-    loop and the NL lanes of independent muscles the inner one (SIMD on the CPU); `muscle_consts` first."""
-    coef = cf[C_ACT_COEF]
-    dts = h / n_sub
-    w = cf[C_MUS_W]
-    rw, rw2, reps = 1.0 / w, 2.0 / w, 1.0 / cf[C_MUS_EPS]
-    logc, K, N = cf[C_MUS_LOGC], cf[C_MUS_K], cf[C_MUS_N]
+    the last MuscleOut in its rows and the mean tendon force in wk[FSUM]. The law runs in float32 (the
+    JAX plant's precision) on the rows of wf: the substeps are the outer loop and the NF lanes of
+    independent muscles the inner one (SIMD on the CPU); `muscle_consts` first."""
+    coef = np.float32(cf[C_ACT_COEF])
+    dts = np.float32(h / n_sub)
+    w, rw, rw2, reps, logc, K, N = _law_consts(cf)
     for k in range(18):
-        wk[MSTIM + k] = wk[stim_off + k]
-    for off in (MSTIM, LCE, ACT, LMTU, LDOT):
-        _pad(wk, off)
-    for k in range(NL):
-        wk[FSUM + k] = 0.0
-        wk[LMS + k] = wk[LMTU + k]
+        wf[F_STIM + k] = wk[stim_off + k]
+        wf[F_LCE + k] = wk[LCE + k]
+        wf[F_ACT + k] = wk[ACT + k]
+        wf[F_LMTU + k] = wk[LMTU + k]
+        wf[F_LDOT + k] = wk[LDOT + k]
+    for off in (F_STIM, F_LCE, F_ACT, F_LMTU, F_LDOT):
+        _pad(wf, off)
+    for k in range(NF):
+        wf[F_FSUM + k] = F0
+        wf[F_LMS + k] = wf[F_LMTU + k]
     for s in range(n_sub):
-        fr = ((s + 1) * h / n_sub) if n_sub > 1 else 0.0
-        for k in range(NL):
-            lm = wk[LMTU + k] + fr * wk[LDOT + k]  # n_sub = 1: fr = 0, the start-of-step length (physics)
-            a = wk[ACT + k]
-            a = a + (wk[MSTIM + k] - a) * coef
-            l = wk[LCE + k]
-            rlsl = wk[MK_RLSL + k]
-            v0, dvdl, _, _, _ = velocity(l, lm, a, wk[MK_RLOPT + k], rlsl, wk[MK_SCALE + k],
+        fr = np.float32(((s + 1) * h / n_sub) if n_sub > 1 else 0.0)
+        for k in range(NF):
+            lm = wf[F_LMTU + k] + fr * wf[F_LDOT + k]  # n_sub = 1: fr = 0, the start-of-step length (physics)
+            a = wf[F_ACT + k]
+            a = a + (wf[F_STIM + k] - a) * coef
+            l = wf[F_LCE + k]
+            rlsl = wf[FK_RLSL + k]
+            v0, dvdl, _, _, _ = velocity(l, lm, a, wf[FK_RLOPT + k], rlsl, wf[FK_SCALE + k],
                                          w, rw, rw2, reps, logc, K, N)
             # min(dv/dl, 0), max(l, 0.05 l_opt) as selects that keep a NaN (jnp.minimum / maximum)
-            l = l + dts * v0 / (1.0 - dts * (0.0 if dvdl >= 0.0 else dvdl))
-            lmin = wk[MK_LMIN + k]
+            l = l + dts * v0 / (F1 - dts * (F0 if dvdl >= F0 else dvdl))
+            lmin = wf[FK_LMIN + k]
             l = lmin if l < lmin else l
-            wk[LCE + k] = l
-            wk[ACT + k] = a
-            wk[LMS + k] = lm
-            wk[FSUM + k] += f_se(l, lm, rlsl, reps) * wk[MK_FMAX + k]  # the substep's tendon force
-    observe_all(cf, LCE, ACT, LMS, wk)  # the full law once, after the last substep
-    rn = 1.0 / n_sub
-    for k in range(NL):
-        wk[FSUM + k] = wk[FSUM + k] * rn
+            wf[F_LCE + k] = l
+            wf[F_ACT + k] = a
+            wf[F_LMS + k] = lm
+            wf[F_FSUM + k] += f_se(l, lm, rlsl, reps) * wf[FK_FMAX + k]  # the substep's tendon force
+    observe_all(cf, F_LCE, F_ACT, F_LMS, wk, wf)  # the full law once, after the last substep
+    rn = np.float32(1.0 / n_sub)
+    for k in range(18):
+        wk[FSUM + k] = wf[F_FSUM + k] * rn
+        wk[LCE + k] = wf[F_LCE + k]
+        wk[ACT + k] = wf[F_ACT + k]
