@@ -29,6 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 # part -> (function names in the step's namespace, how its inputs are restored before an extra run)
 PARTS = {
+    "segment angles (chain_angles: 7 cos, sin)": (("chain_angles",), None),
     "kinematics (points, inner angles)": (("points", "inner"), None),
     "contact law": (("contact_law",), None),
     "muscle geometry (l_MTU, rates)": (("mtu_geometry",), None),
@@ -45,7 +46,9 @@ PARTS = {
 
 def _wrapper(name: str, orig, i: int, restore, args: list[str], ns: dict):
     """A numba function of orig's signature that runs orig 1 + n times, n = wk[CNT + i]; `points`, the
-    step's first call, first copies the counts from cf[N_CF:] into wk[CNT:]."""
+    first part of the step that reads cf, first copies the counts from cf[N_CF:] into wk[CNT:] (wk lives
+    over a call's steps: `chain_angles`, before it, reads the counts its step's `points` copied, the
+    first step of a call excepted)."""
     import numba
     a = ", ".join(args)
     body = [f"def w_{name}({a}):"]

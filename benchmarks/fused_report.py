@@ -3,7 +3,7 @@
 (`bench_step.py --backend fused ... --out`, `fused_ab.py --out`, `fused_profile.py --out`): generated, not retyped.
 
     python benchmarks/fused_report.py benchmarks/data/fused_cpu_2026-12-22.json benchmarks/data/fused_ab_2026-12-22.json
-    python benchmarks/fused_report.py --changes BEFORE1.json AFTER1.json BEFORE2.json AFTER2.json ...
+    python benchmarks/fused_report.py --changes BEFORE1.json AFTER1.json BEFORE2.json AFTER2.json ... KERNELS_AB.json ...
 """
 from __future__ import annotations
 
@@ -64,31 +64,59 @@ def profile_rows(d: dict) -> list[str]:
     return out
 
 
-def change_rows(pairs: list[tuple[dict, dict]]) -> list[str]:
-    """One row per change and batch from (before, after) pairs of `fused_ab.py` runs made back to back:
-    the fused kernel's CPU time per env-step before and after, and the wall-time ratio to the JAX step
-    in each run (the JAX step is the same in both: it carries the load of the moment)."""
+def change_rows(changes: list) -> list[str]:
+    """One row per change and batch. A change is a (before, after) pair of `fused_ab.py` runs made back
+    to back: the fused kernel's CPU time per env-step before and after, and the wall-time ratio to the
+    JAX step in each run (the JAX step is the same in both: it carries the load of the moment); or one
+    `fused_ab.py --kernels before,after` run: both kernels interleaved in one run, the ratio the median
+    of the pairs' ratios (no JAX step in that run)."""
     out = ["| change (kernel after) | batch | load (start of each run) | fused CPU µs per env-step, before → after "
            "(median, and the range over the calls) | CPU after / before | JAX / fused (wall), before → after |",
            "|---|---|---|---|---|---|"]
 
-    def spread(d, r):
-        us = [x / (r["batch"] * d["meta"]["steps"]) * 1e6 for x in r["fused_cpu_s_all"]]
-        return f"{r['fused_cpu_us_per_env_step']:.2f} ({min(us):.2f}-{max(us):.2f})"
-    for a, b in pairs:
+    def us(d, r, key):
+        return [x / (r["batch"] * d["meta"]["steps"]) * 1e6 for x in r[key]]
+
+    def spread(med, xs):
+        return f"{med:.2f} ({min(xs):.2f}-{max(xs):.2f})"
+    for ch in changes:
+        if isinstance(ch, dict):  # one interleaved run of both kernels
+            d = ch
+            for r in d["rows"]:
+                cpu = (f"{spread(r['a_cpu_us_per_env_step'], us(d, r, 'a_cpu_s_all'))} → "
+                       f"{spread(r['b_cpu_us_per_env_step'], us(d, r, 'b_cpu_s_all'))}")
+                out.append(f"| {d['meta']['kernel_b']} | {r['batch']} | {d['meta']['loadavg_at_start'][0]:.1f} (one run) | "
+                           f"{cpu} | {r['b_over_a_cpu_median_of_pairs']:.2f} (median of {d['meta']['pairs']} pairs) | "
+                           "not in the run |")
+            continue
+        a, b = ch
         for ra, rb in zip(a["rows"], b["rows"]):
             ca, cb = ra.get("fused_cpu_us_per_env_step"), rb.get("fused_cpu_us_per_env_step")
-            cpu = f"{spread(a, ra)} → {spread(b, rb)}" if ca and cb else "not recorded"
+            cpu = (f"{spread(ca, us(a, ra, 'fused_cpu_s_all'))} → {spread(cb, us(b, rb, 'fused_cpu_s_all'))}"
+                   if ca and cb else "not recorded")
             ratio = f"{cb / ca:.2f}" if ca and cb else ""
             out.append(f"| {b['meta'].get('kernel_source', '?')} | {ra['batch']} | {a['meta']['loadavg_at_start'][0]:.1f}, "
                        f"{b['meta']['loadavg_at_start'][0]:.1f} | {cpu} | {ratio} | {ra['speedup']:.2f} → {rb['speedup']:.2f} |")
     return out
 
 
+def _changes(ds: list[dict]) -> list:
+    """--changes' files in order: a `--kernels` run is one change, other runs pair up (before, after)."""
+    out, i = [], 0
+    while i < len(ds):
+        if "kernel_a" in ds[i]["meta"]:
+            out.append(ds[i])
+            i += 1
+        else:
+            out.append((ds[i], ds[i + 1]))
+            i += 2
+    return out
+
+
 def main(paths: list[str]) -> int:
-    if paths[:1] == ["--changes"]:  # --changes before1 after1 before2 after2 ...
+    if paths[:1] == ["--changes"]:  # --changes before1 after1 before2 after2 ... (or one --kernels run each)
         ds = [json.load(open(p)) for p in paths[1:]]
-        print("\n".join(change_rows(list(zip(ds[0::2], ds[1::2])))))
+        print("\n".join(change_rows(_changes(ds))))
         return 0
     for p in paths:
         d = json.load(open(p))
