@@ -11,6 +11,9 @@
 #                                     the JAX step (GPU plan); an unfinished stage continues from its checkpoints
 #   gen:CONFIG:BACKEND:G              `neuromech run CONFIG --backend BACKEND --generations G` into a scratch
 #                                     folder: generation wall times (history.csv wall_s) on this implementation
+#   robust:NAME,NAME:MIN[:BUDGET[:OUTDIR]]  the robustness stage for only these results (the same commands and
+#                                     robustness_input.json: a later `reproduce --stage robustness --resume` skips
+#                                     them); no stage.json is written
 #   run:CONFIG:MIN[:POP]              `neuromech run CONFIG --max-minutes MIN` into results/beyond/CONFIG_gpu
 #                                     (--resume where one was carried)
 # Items joined by '+' (each a whole item, kind first) run at the same time; ';' separates the steps of a plan.
@@ -32,6 +35,13 @@ item() {  # PLAN ITEM: one item, packed into $OUT/<name>.tgz when it stops
     gen) dir=/tmp/gen_${plan}_${name}_$min; tag="${plan}_gen_${name}_$min"
       timeout 240 python3 -m experiments.cli run "$name" --backend "$min" --generations "$a" --out "$dir" \
         --overwrite > "logs/$tag.log" 2>&1 ;;
+    robust) dir=${b:-results/paper}/robustness; tag="${plan}_robust"
+      timeout $(( ${min%.*} * 60 + 60 )) python3 -c "import sys; from pathlib import Path
+from experiments.paper import spec, stages
+pipe, out = spec.load().on_step('${a:-cpu}', 'fused'), Path('${b:-results/paper}')
+names = '$name'.split(',')
+stages.run_robustness(pipe, pipe.stage('robustness'), '${a:-cpu}', out, {n: out / n for n in names}, resume=True)" \
+        > "logs/$tag.log" 2>&1 ;;
     run) dir=results/beyond/${name}_gpu; local res=; [ -d "$dir/checkpoints" ] && res=--resume
       timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli run "$name" --out "$dir" $res \
         ${a:+--population $a} --max-minutes "$min" > "logs/$tag.log" 2>&1 ;;
@@ -48,7 +58,10 @@ plan() {  # PLAN 'ITEMS': the items in order; '+' runs items at the same time
     wait
   done
 }
-( export JAX_PLATFORMS=cpu NEUROMECH_FUSED_TARGET=cpu NUMBA_NUM_THREADS=$CPU_THREADS; plan cpu "$1" ) &
-( plan gpu "$2" ) &
+# CPU_CORES / GPU_CORES (taskset lists, e.g. 2-15 and 0-1): keep the GPU plan's launching thread off the cores
+# the CPU plan fills (a loaded host slowed the JAX step's w_sweep generation from 6.5 to 8 s on an H100)
+( export JAX_PLATFORMS=cpu NEUROMECH_FUSED_TARGET=cpu NUMBA_NUM_THREADS=$CPU_THREADS
+  ${CPU_CORES:+taskset -c $CPU_CORES} bash -c "$(declare -f item plan); PB=$PB OUT=$OUT; plan cpu '$1'" ) &
+( ${GPU_CORES:+taskset -c $GPU_CORES} bash -c "$(declare -f item plan); PB=$PB OUT=$OUT; plan gpu '$2'" ) &
 wait
 ls -la "$OUT"
