@@ -17,7 +17,7 @@ MODULES = ("envs.fused.body", "envs.fused.muscles", "envs.fused.solve", "envs.fu
            "envs.fused.loop")
 # small device functions called inside the muscle loops: inlined by numba on the CPU (LLVM alone does not
 # inline them, and a loop with a call in it stays scalar); NVVM inlines device functions by itself
-INLINE_CPU = frozenset({"velocity", "exp_neg", "f_se"})
+INLINE_CPU = frozenset({"velocity", "exp_neg", "f_se", "log_pos"})
 
 
 def namespace(decorate) -> dict:

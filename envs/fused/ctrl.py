@@ -8,7 +8,12 @@ from __future__ import annotations
 
 import math
 
-from envs.fused.body import ACT, FCE, FMTU, LCN, VCE, VCN, WI_BODY, WK_BODY
+import numpy as np
+
+from envs.fused.body import ACT, FCE, FMTU, LCN, VCE, WI_BODY, WK_BODY
+from envs.fused.muscles import (
+    F0, F1, F_ACT, F_FCE, F_LCN, F_MET, F_STIM, F_VCN, FM_AL, FM_HAM, FM_LOPT_M, FM_MASS, FM_SFT, FM_SST, FM_VST,
+    NF, exp_neg, log_pos)
 from envs.fused.layout import (
     C_BODY_MASS, C_CTRL, C_CTRL_FMAX, C_LOGC_MET, C_MET, C_W_MET, CT_ALPHA_REF_HAM, CT_ALPHA_REF_RF, CT_K_BFSH,
     CT_K_GLU, CT_K_HAM, CT_K_HFL, CT_K_RF, CT_L_SH, CT_L_TH, CT_PHI_REF_BFSH, CT_PHI_REF_GLU, CT_PHI_REF_HFL,
@@ -208,21 +213,27 @@ def control(cf, w, d_alpha, d_theta, si, wk, wi):
         si[SI_STANCE_PREV + leg] = wi[STN + leg]
 
 
-def met_power(cf, ci, wk):
+A06 = np.float32(0.6)  # metabolics.umberger2003's constants, float32 as its arithmetic
+A_LONG, A_SHORT = np.float32(0.4), np.float32(0.6)
+S_AER = np.float32(1.5)
+HALF32 = np.float32(0.5)
+
+
+def met_power(cf, ci, wk, wf):
     """`envs.step._met_power`: W of all 18 muscles from the stimulations wk[STIMM], the new activations
-    wk[ACT] and the last MuscleOut (Umberger 2003 with heat floor, or Wang 2012), basal if the env adds it."""
+    wk[ACT] and the last MuscleOut (Umberger 2003 with heat floor, or Wang 2012), basal if the env adds it.
+    Umberger 2003 runs in float32 lanes (its arithmetic in JAX) on the muscle law's rows of wf, which
+    `muscles.advance_muscles` left there (the same values as wk's), a^0.6 as exp(0.6 ln a) in plain
+    arithmetic (`log_pos`, `exp_neg`: a libm pow keeps a loop scalar)."""
     total = 0.0
-    wang = ci[I_ENERGY] == 1
-    for k in range(18):
-        m = k % 9
-        mass = cf[C_MET + m]
-        ft = cf[C_MET + 9 + m]
-        v_max = cf[C_MET + 18 + m]
-        l_opt = cf[C_MET + 27 + m]
-        u = wk[STIMM + k]
-        a = wk[ACT + k]
-        lcn = wk[LCN + k]
-        if wang:
+    if ci[I_ENERGY] == 1:
+        for k in range(18):
+            m = k % 9
+            mass = cf[C_MET + m]
+            ft = cf[C_MET + 9 + m]
+            u = wk[STIMM + k]
+            a = wk[ACT + k]
+            lcn = wk[LCN + k]
             lam = 1.0 - ft
             hp = 0.5 * math.pi
             act_heat = mass * (40.0 * lam * math.sin(hp * u) + 133.0 * (1.0 - lam) * (1.0 - math.cos(hp * u)))
@@ -230,30 +241,35 @@ def met_power(cf, ci, wk):
             maint = mass * gl * (74.0 * lam * math.sin(hp * a) + 111.0 * (1.0 - lam) * (1.0 - math.cos(hp * a)))
             v_sh = max(-wk[VCE + k], 0.0)
             total += act_heat + maint + 0.25 * wk[FMTU + k] * v_sh + wk[FCE + k] * v_sh
-            continue
-        ft_pct = 100.0 * ft
-        long = lcn > 1.0
-        uu = abs((lcn - 1.0) / cf[C_W_MET])
-        f_iso = math.exp(cf[C_LOGC_MET] * uu * uu * uu) if long else 1.0  # read only where long
-        v = wk[VCN + k]
-        a_mix = u if u > a else 0.5 * (u + a)
-        h_am = 1.28 * ft_pct + 25.0
-        a06 = max(a_mix, 0.0) ** 0.6
-        am = (0.4 * h_am + 0.6 * h_am * f_iso if long else h_am) * a06 * 1.5
-        v_max_st = v_max / 2.5
-        alpha_s_ft = 153.0 / v_max
-        alpha_s_st = 100.0 / v_max_st
-        alpha_l = 4.0 * alpha_s_st
-        v_sat = min(max(v, -v_max_st), v_max_st)
-        if v <= 0.0:
-            sl = (-alpha_s_ft * v * (ft_pct / 100.0) - alpha_s_st * v_sat * (1.0 - ft_pct / 100.0)) * a_mix * a_mix * 1.5
-        else:
-            sl = alpha_l * v * a_mix * 1.5
-        if long:
-            sl = sl * f_iso
-        w_dot = -wk[FCE + k] * (v * l_opt) / mass
-        heat = max(am + sl, 1.0)
-        total += max(heat + w_dot, 0.0) * mass
+    else:
+        rw = np.float32(1.0 / cf[C_W_MET])
+        logc = np.float32(cf[C_LOGC_MET])
+        for k in range(NF):  # every `x if c else y` selects between two computed values (SIMD lanes)
+            u = wf[F_STIM + k]
+            a = wf[F_ACT + k]
+            lcn = wf[F_LCN + k]
+            v = wf[F_VCN + k]
+            long = lcn > F1
+            uu = abs((lcn - F1) * rw)
+            f_iso = exp_neg(logc * uu * uu * uu)
+            f_iso = f_iso if long else F1
+            a_mix = u if u > a else HALF32 * (u + a)
+            am0 = max(a_mix, F0)
+            a06 = exp_neg(A06 * log_pos(am0))  # a^0.6 (>= 0.01^0.6 here: stimulations and activations >= 0.01)
+            a06 = a06 if am0 > F0 else F0
+            h_am = wf[FM_HAM + k]
+            am = (A_LONG * h_am + A_SHORT * h_am * f_iso if long else h_am) * a06 * S_AER
+            vst = wf[FM_VST + k]
+            v_sat = min(max(v, -vst), vst)
+            sl_sh = (-wf[FM_SFT + k] * v - wf[FM_SST + k] * v_sat) * a_mix * a_mix * S_AER
+            sl_le = wf[FM_AL + k] * v * a_mix * S_AER
+            sl = sl_sh if v <= F0 else sl_le
+            sl = sl * f_iso if long else sl
+            w_dot = -wf[F_FCE + k] * (v * wf[FM_LOPT_M + k])
+            heat = max(am + sl, F1)
+            wf[F_MET + k] = max(heat + w_dot, F0) * wf[FM_MASS + k]
+        for k in range(18):
+            total += wf[F_MET + k]
     if ci[I_ADD_BASAL] != 0:
         total += 1.2 * cf[C_BODY_MASS]  # metabolics.total_power: BASAL_UMBERGER for either model
     return total

@@ -131,7 +131,7 @@ def step(cf, ci, w_all, dc, vt, ss, ws, we, pf, ps, pe, ter, S, sf, si, ra, re, 
     for i in range(9):
         wk[RR + i] = wk[TAUQ + i] + push * wk[JHX + i] - wk[BIAS + i]
     implicit_step(wk, wi, v, dt, N_ITER)
-    p_met = met_power(cf, ci, wk)
+    p_met = met_power(cf, ci, wk, wf)
 
     # the new state, stored in float32 as the JAX plant's
     x_ank0 = wk[P + 10]

@@ -17,7 +17,7 @@ import numpy as np
 from envs.fused.body import ACT, FCE, FMTU, FSUM, LCE, LCN, LDOT, LMTU, PHI, RARM, RATE, SREF, TAU, VCE, VCN
 from envs.fused.layout import (
     C_ACT_COEF, C_MTU, C_MTU_A, C_MTU_PMAX, C_MTU_PREF, C_MTU_RHO, C_MTU_RMAX, C_MTU_S, C_MUS_EPS, C_MUS_K,
-    C_MUS_LOGC, C_MUS_N, C_MUS_W, F_GUARD, MTU_FMAX, MTU_LOPT, MTU_LSLACK, MTU_VMAX, alloc_scratch)
+    C_MET, C_MUS_LOGC, C_MUS_N, C_MUS_W, F_GUARD, MTU_FMAX, MTU_LOPT, MTU_LSLACK, MTU_VMAX, alloc_scratch)
 
 
 # ------------------------------------------------------------------ muscles (neuromech.muscles)
@@ -89,8 +89,13 @@ F_FCE = _f("FCE", NF)
 F_LCN = _f("LCN", NF)
 F_VCN = _f("VCN", NF)
 F_VCE = _f("VCE", NF)
+F_MET = _f("MET", NF)  # each muscle's metabolic power (`ctrl.met_power`)
 FK = _f("K", 5 * NF)  # per-muscle constants (`muscle_consts`): 1/l_opt, 1/l_slack, f_max, v_max l_opt, 0.05 l_opt
 FK_RLOPT, FK_RLSL, FK_FMAX, FK_SCALE, FK_LMIN = (FK + NF * i for i in range(5))
+# the metabolic table's constants per muscle (`ctrl.met_power`, Umberger 2003): mass, l_opt / mass,
+# h_am = 1.28 ft% + 25, alpha_S,FT ft, alpha_S,ST (1 - ft), alpha_L, v_max,ST
+FM = _f("M", 7 * NF)
+FM_MASS, FM_LOPT_M, FM_HAM, FM_SFT, FM_SST, FM_AL, FM_VST = (FM + NF * i for i in range(7))
 N_WF = _f.size
 
 F0 = np.float32(0.0)
@@ -144,6 +149,50 @@ def exp_neg(x):
     return p * P2_1 if m >= F1 else p
 
 
+SQRT_HALF = np.float32(math.sqrt(0.5))
+LN2 = np.float32(math.log(2.0))
+P2_64, P2_64U, B64 = np.float32(2.0 ** -64), np.float32(2.0 ** 64), np.float32(64)
+P2_32U, P2_16U, P2_8U, P2_4U, P2_2U, P2_1U = (np.float32(2.0 ** b) for b in (32, 16, 8, 4, 2, 1))
+B1 = np.float32(1)
+LOG_C = tuple(np.float32(2.0 / (2 * i + 1)) for i in range(5))
+
+
+def log_pos(x):
+    """ln x in float32 for normal x > 0 in plain float32 arithmetic (SIMD code in a loop, as `exp_neg`):
+    x = 2^e y with y in [sqrt(1/2), sqrt(2)) by exact scalings with powers of two (compares and selects,
+    no bit access to the float), ln y = 2 atanh(s), s = (y - 1) / (y + 1), |s| <= 0.172, by its series
+    to s^9 (truncation below 1e-9); ln x = e ln 2 + ln y, within a few float32 ulp."""
+    # x < 2^-b: x 2^b, for b = 64 ... 1 (x >= 2^-127: all of them bring x to [1/2, 1])
+    t = x < P2_64
+    x = x * P2_64U if t else x
+    e = -B64 if t else F0
+    t = x < P2_32
+    x = x * P2_32U if t else x
+    e = e - B32 if t else e
+    t = x < P2_16
+    x = x * P2_16U if t else x
+    e = e - B16 if t else e
+    t = x < P2_8
+    x = x * P2_8U if t else x
+    e = e - B8 if t else e
+    t = x < P2_4
+    x = x * P2_4U if t else x
+    e = e - B4 if t else e
+    t = x < P2_2
+    x = x * P2_2U if t else x
+    e = e - B2 if t else e
+    t = x < P2_1
+    x = x * P2_1U if t else x
+    e = e - B1 if t else e
+    t = x < SQRT_HALF
+    x = x + x if t else x
+    e = e - F1 if t else e
+    s = (x - F1) / (x + F1)
+    s2 = s * s
+    p = LOG_C[0] + s2 * (LOG_C[1] + s2 * (LOG_C[2] + s2 * (LOG_C[3] + s2 * LOG_C[4])))
+    return e * LN2 + s * p
+
+
 def f_se(l, l_mtu, rlsl, reps):
     """`muscles.f_se` at CE length l (m) and MTU length l_mtu (m), normalised; rlsl = 1 / l_slack,
     reps = 1 / eps_ref (float32)."""
@@ -158,7 +207,7 @@ def _pad(wf, off):
 
 
 def muscle_consts(cf, wk, wf):
-    """The per-muscle constants as float32 rows of NF lanes in wf[FK:] (`FK_*`), so that the muscle loops
+    """The per-muscle constants as float32 rows of NF lanes in wf[FK:], wf[FM:] (`FK_*`, `FM_*`), so that the muscle loops
     run over k on contiguous data (SIMD lanes on the CPU) with no k % 9 and no division by a constant,
     and the geometry's constant wk[SREF]. Once per member, before its first step
     (`envs.fused.loop.rollout_member`)."""
@@ -170,6 +219,18 @@ def muscle_consts(cf, wk, wf):
         wf[FK_FMAX + k] = cf[C_MTU + MTU_FMAX * 9 + m]
         wf[FK_SCALE + k] = cf[C_MTU + MTU_VMAX * 9 + m] * lopt
         wf[FK_LMIN + k] = 0.05 * lopt
+        mass = cf[C_MET + m]
+        ft = cf[C_MET + 9 + m]
+        v_max = cf[C_MET + 18 + m]
+        v_max_st = v_max / 2.5
+        alpha_s_st = 100.0 / v_max_st
+        wf[FM_MASS + k] = mass
+        wf[FM_LOPT_M + k] = cf[C_MET + 27 + m] / mass
+        wf[FM_HAM + k] = 1.28 * (100.0 * ft) + 25.0
+        wf[FM_SFT + k] = (153.0 / v_max) * ft
+        wf[FM_SST + k] = alpha_s_st * (1.0 - ft)
+        wf[FM_AL + k] = 4.0 * alpha_s_st
+        wf[FM_VST + k] = v_max_st
     for o in range(27):
         s = cf[C_MTU_S + o]
         wk[SREF + o] = math.sin(s * (cf[C_MTU_PREF + o] - cf[C_MTU_PMAX + o])) if s != 0.0 else 0.0
