@@ -54,7 +54,6 @@ MM = _s("MM", 81)  # mass matrix
 BIAS = _s("BIAS", 9)
 JB = _s("JB", 126)  # (7 bodies, [x, z], 9) CoM jacobians
 ACC = _s("ACC", 14)  # (7, 2) J-dot q-dot
-PITCH = _s("PITCH", 63)  # (7 bodies, 9) 1.0 where coordinate i enters body b's pitch (planar._E)
 JJ = _s("JJ", 126)  # (14 rows, 9) = [normals; tangentials]
 GJ = _s("GJ", 126)
 AA = _s("AA", 90)  # (9, 10) augmented system

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 from envs.fused.body import (
-    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, GJNZ, JB, JC, JJ, MM, MU, ON, PFREE, PITCH, RR, SL,
+    AA, ACC, AN, AT, BIAS, BN, BT, CAP, CC, FF, FN, FT, GG, GJ, GJNZ, JB, JC, JJ, MM, MU, ON, PFREE, RR, SL,
     TERM, UU,
     VN, XX, _start, _term)
 from envs.fused.layout import C_G, C_INER, C_MASS, C_SEG, SEG_FCX, SEG_FCZ, SEG_HAT_COM, SEG_L_SH, SEG_L_TH, SEG_SH_COM, SEG_TH_COM
@@ -37,42 +37,39 @@ def _body_chain(cf, q, qd, b, wk):
     wk[ACC + 2 * b + 1] = wk[TERM + 5]
 
 
-def _in_pitch(b, i):
-    """1.0 if generalised coordinate i enters the pitch of body b (`planar._E`)."""
-    if i == 2:
-        return 1.0
-    if b == 0 or i < 3:
-        return 0.0
-    leg = (b - 1) // 3
-    lev = (b - 1) % 3 + 1
-    return 1.0 if 3 + 3 * leg <= i < 3 + 3 * leg + lev else 0.0
-
-
 def mass_bias(cf, q, qd, wk):
     """`planar.mass_and_bias`: M (9, 9) into wk[MM], the bias (9,) into wk[BIAS] (`body.chain_angles` of
-    the same q, qd first)."""
+    the same q, qd first). Body b (trunk, thigh_r, shank_r, foot_r, thigh_l, ...) moves with the root
+    slides, the pitch and the first lev joints of its leg: its terms are summed over those columns only
+    (its jacobian's other columns are exact zeros), and its inertia over the pitch columns (`planar._E`),
+    in the order of the bodies as the full sums."""
+    for i in range(81):
+        wk[MM + i] = 0.0
+    for i in range(9):
+        wk[BIAS + i] = 0.0
+    g = cf[C_G]
     for b in range(7):
         _body_chain(cf, q, qd, b, wk)
-        for i in range(9):
-            wk[PITCH + 9 * b + i] = _in_pitch(b, i)
-    g = cf[C_G]
+        leg = 0 if b == 0 else (b - 1) // 3
+        n = 3 if b == 0 else 4 + (b - 1) % 3  # columns 0, 1, 2 and 3 + 3 leg ... 3 + 3 leg + lev - 1
+        jo = JB + 18 * b
+        m = cf[C_MASS + b]
+        ib = cf[C_INER + b]
+        ax = wk[ACC + 2 * b]
+        az = wk[ACC + 2 * b + 1] + g
+        for ci in range(n):
+            i = ci if ci < 3 else 3 * leg + ci
+            wk[BIAS + i] += m * (wk[jo + i] * ax + wk[jo + 9 + i] * az)
+            pi = 1.0 if ci >= 2 else 0.0
+            for cj in range(ci, n):
+                j = cj if cj < 3 else 3 * leg + cj
+                pj = 1.0 if cj >= 2 else 0.0
+                o = MM + 9 * i + j
+                wk[o] += m * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
+                wk[o] += ib * pi * pj
     for i in range(9):
-        bi = 0.0
-        for b in range(7):
-            jo = JB + 18 * b
-            bi += cf[C_MASS + b] * (wk[jo + i] * wk[ACC + 2 * b] + wk[jo + 9 + i] * (wk[ACC + 2 * b + 1] + g))
-        wk[BIAS + i] = bi
-        for j in range(i, 9):
-            mij = 0.0
-            for b in range(7):
-                # a body moves with the root slides (i < 2) and the coordinates of its pitch only: the
-                # other columns of its jacobian are exact zeros, and their terms add exactly nothing
-                if (i < 2 or wk[PITCH + 9 * b + i] != 0.0) and (j < 2 or wk[PITCH + 9 * b + j] != 0.0):
-                    jo = JB + 18 * b
-                    mij += cf[C_MASS + b] * (wk[jo + i] * wk[jo + j] + wk[jo + 9 + i] * wk[jo + 9 + j])
-                    mij += cf[C_INER + b] * wk[PITCH + 9 * b + i] * wk[PITCH + 9 * b + j]
-            wk[MM + 9 * i + j] = mij
-            wk[MM + 9 * j + i] = mij
+        for j in range(i + 1, 9):
+            wk[MM + 9 * j + i] = wk[MM + 9 * i + j]
 
 
 # ------------------------------------------------------------------ dense solves (neuromech.dense)
