@@ -23,12 +23,14 @@ def collect(folder: Path) -> dict:
     cfg = json.loads((folder / "config.resolved.json").read_text())
     prov = json.loads((folder / "provenance.json").read_text())
     walls: dict[int, float] = {}
+    searches = set()
     with open(folder / "history.csv") as f:
         for r in csv.DictReader(f):
             walls[int(r["generation"])] = float(r["wall_s"])  # one row per search, the same wall time
+            searches.add(r["search"])
     g = sorted(walls)
     per_gen = [walls[b] - walls[a] for a, b in zip(g, g[1:])]
-    n_search = len(cfg.get("v_tgt") or []) if cfg.get("search") == "w" else 1
+    n_search = len(searches) if cfg.get("search") == "w" else 1  # a w sweep: one search per speed
     columns = len(cfg["terrain"].get("seeds") or [0]) * max(1, len(cfg.get("schedule") or []))
     plant = prov["plant"]
     return {"config": cfg["name"], "backend": cfg["backend"], "step": plant.get("step"),
