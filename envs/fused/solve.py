@@ -234,11 +234,22 @@ def implicit_step(wk, wi, qvel, h, n_iter):
         # the active-set map), so stopping here gives the n_iter rounds' result bit for bit
         if not changed:
             break
+    clipped = False
     for r in range(10):
         wk[FN + r] = max(wk[FF + r], 0.0)
+        clipped = clipped or not (wk[FN + r] == wk[FF + r])  # a NaN counts as clipped
     for i in range(4):
         lim = wk[MU + i] * wk[FN + i]
         wk[FT + i] = min(max(wk[FF + 10 + i], -lim), lim)
+        clipped = clipped or not (wk[FT + i] == wk[FF + 10 + i])
+    # the last round's solution x solved M x = p_free + h J^T f with f = wk[FF] (its forces come from
+    # the same x): where no force is clipped, the applied forces are f and the step's velocity M^-1
+    # (p_free + h J^T f) is x itself, up to float64 rounding (1e-13 of it); the solve below is needed
+    # only where a force was clipped
+    if not clipped:
+        for i in range(9):
+            wk[VN + i] = wk[XX + i]
+        return
     for i in range(9):
         bi = wk[PFREE + i]
         for r in range(14):
