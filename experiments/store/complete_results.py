@@ -169,7 +169,7 @@ def provenance_of(folder: str, cfg, notes: list[str]) -> dict:
                  "searches": cfg.n_search, "wall_s": wall_s, "machine": device["kind"], "runs": []},
         "reconstructed": ["plant.code", "plant.contact", "plant.dot_precision", "plant.device", "plant.jax",
                           "cost.wall_s", "cost.machine", *[f"config.{n.split(' = ')[0]}" for n in notes]],
-        "notes": (f"{NOTES_START}; reconstructed by experiments/complete_results.py: code = the "
+        "notes": (f"{NOTES_START}; reconstructed by python -m experiments.store.complete_results: code = the "
                   f"commit that stored the result (the run used its code or its parent's), contact from the commit "
                   f"order (after {CONTACT_FIX}), device, dots and wall time from {source}; wall_s of history.csv "
                   f"where it has rows; config_filled: the stored config's keys filled with the values it ran with"),
