@@ -187,16 +187,7 @@ def _solve_modes(wk, wi, h):
             if jri != 0.0 and wi[GJNZ + r] != 0:
                 for j in range(9):
                     wk[AA + 10 * i + j] -= h * jri * wk[GJ + 9 * r + j]
-    # with no tangential row at its cap, the system is M + h J^T B J (B >= 0): symmetric positive
-    # definite, solved by Cholesky (half the work of the pivoted LU the capped rows' coupling needs); the
-    # two differ by float64 rounding
-    capped = False
-    for i in range(4):
-        capped = capped or wk[CAP + i] != 0.0
-    if capped:
-        lu_solve_aug(wk, 9)
-    else:
-        chol_solve_aug(wk, 9)
+    lu_solve_aug(wk, 9)
     for r in range(14):
         if wi[GJNZ + r] != 0:
             s = wk[FF + r]
