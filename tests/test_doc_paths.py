@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-GENERATED = {"REPRODUCTION.md"}
+GENERATED: set[str] = set()  # generated pages are checked as well (docs/REPRODUCTION.md names moved-in folders by commit)
 PATH = re.compile(r"(?<![\w/.-])(?:(?P<sha>[0-9a-f]{7,40}):)?(?P<path>results/[\w.*/<>-]*)")
 HOLDS = re.compile(r"[Cc]ommit (?P<sha>[0-9a-f]{7,40}) holds")
 OUTPUT = re.compile(r"(?:--out |--video |OUT=)$")

@@ -76,6 +76,14 @@ def provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
     return cmd, mach, bud + "".join(f"; made from an earlier `{p}` (its copy in init/), not rerun since" for p in old)
 
 
+LEGACY_COMMIT = "85ad9b1"  # holds the tree from which the moved-in folders came (legacy.toml's header)
+
+
+def _moved_from(src: str) -> str:
+    """Where a moved-in folder was: a path of the commit that still holds it (`git show 85ad9b1:PATH`)."""
+    return f"{LEGACY_COMMIT}:{src}" if src.startswith("results/") else src
+
+
 def _provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
     res = out / stage
     sj = res / "stage.json"
@@ -100,7 +108,7 @@ def _provenance(out: Path, stage: str, legacy: dict) -> tuple[str, str, str]:
     wall = _minutes(max(float(r["wall_s"]) for r in hist)) if hist else lg.get("wall", "–")
     note = f" ({lg['note']})" if lg.get("note") else ""
     return (f"`{lg.get('commands', '–')}`", f"{lg.get('machine', '–')}, {wall}, {lg.get('date', '–')}",
-            f"moved in from `{lg.get('from', '?')}`: {budget_text(res)}{note}")
+            f"moved in from `{_moved_from(lg.get('from', '?'))}`: {budget_text(res)}{note}")
 
 
 def table_rows(out: Path, pipe: Pipeline) -> list[R.Row]:
