@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """The GPU kernel of `envs.fused` in numba's CUDA simulator, on the CPU, against the CPU kernel: the same
 random states as tests/test_fused.py, a few steps, every field of the state compared (the two must agree
-to float rounding; they are one source). Slow: the simulator interprets every thread in Python (about
+to float rounding; they are one source; the CPU kernel built without FMA contraction, as the simulator
+rounds). Slow: the simulator interprets every thread in Python (about
 2 s per member-step).
 
     python benchmarks/fused_cudasim.py --members 4 --steps 2
@@ -14,6 +15,7 @@ import pathlib
 import sys
 
 os.environ["NUMBA_ENABLE_CUDASIM"] = "1"  # before numba.cuda is imported
+os.environ["NEUROMECH_FUSED_NO_FMA"] = "1"  # the CPU build rounded as the simulator (no fused multiply-add)
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))

@@ -68,7 +68,8 @@ def _wrapper(name: str, orig, i: int, restore, args: list[str], ns: dict):
     g = dict(ns)
     g["orig"] = orig
     exec("\n".join(body), g)
-    return numba.njit(g[f"w_{name}"], error_model="numpy")
+    from envs.fused import compile as fc
+    return numba.njit(g[f"w_{name}"], error_model="numpy", fastmath=fc.fastmath_cpu())
 
 
 def build():
@@ -81,7 +82,7 @@ def build():
     import numpy as np
     from envs.fused import compile as fc, layout as L, loop
 
-    jit = lambda f: numba.njit(f, error_model="numpy",  # noqa: E731  (as compile.cpu, uncached)
+    jit = lambda f: numba.njit(f, error_model="numpy", fastmath=fc.fastmath_cpu(),  # noqa: E731  (as compile.cpu, uncached)
                                inline="always" if f.__name__ in fc.INLINE_CPU else "never")
     py = {}
     for m in fc.MODULES:
@@ -96,7 +97,7 @@ def build():
             ns[name] = _wrapper(name, ns[name], i, restore, list(inspect.signature(py[name]).parameters), ns)
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(fc.run_cpu.__code__, ns, "run_cpu")
-    return numba.njit(f, parallel=True, error_model="numpy")
+    return numba.njit(f, parallel=True, error_model="numpy", fastmath=fc.fastmath_cpu())
 
 
 def main(argv=None) -> int:

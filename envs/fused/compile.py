@@ -18,6 +18,16 @@ MODULES = ("envs.fused.body", "envs.fused.muscles", "envs.fused.solve", "envs.fu
 # small device functions called inside the muscle loops: inlined by numba on the CPU (LLVM alone does not
 # inline them, and a loop with a call in it stays scalar); NVVM inlines device functions by itself
 INLINE_CPU = frozenset({"velocity", "exp_neg", "f_se", "log_pos"})
+# LLVM may fuse a multiply and an add into one FMA (rounded once instead of twice), nothing else of fast
+# math (no reassociation, NaN and inf kept): the CPU build's floating-point contract, as NVVM's default on
+# the GPU; a shorter dependency chain in the latency-bound muscle loop (benchmarks/NOTES.md §6).
+# NEUROMECH_FUSED_NO_FMA=1 builds without it: the rounding of numba's CUDA simulator (plain Python), which
+# `benchmarks/fused_cudasim.py` compares bit for bit
+FASTMATH_CPU = frozenset({"contract"})
+
+
+def fastmath_cpu() -> set:
+    return set() if os.environ.get("NEUROMECH_FUSED_NO_FMA") == "1" else set(FASTMATH_CPU)
 
 
 def namespace(decorate) -> dict:
@@ -47,7 +57,7 @@ def _source_hash() -> str:
     import sys
     import numba
     import numpy as np
-    h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+    h = hashlib.sha256(f"{numba.__version__} {sys.version} {sorted(fastmath_cpu())}".encode())
 
     def code(c):  # bytecode, names and constants (marshal's bytes depend on reference counts)
         h.update(c.co_code + repr((c.co_names, c.co_varnames)).encode())
@@ -92,13 +102,14 @@ def cpu():
 
     cache = os.environ.get("NEUROMECH_NUMBA_CACHE") or str(pathlib.Path(__file__).resolve().parents[2] / ".numba_cache")
     numba.config.CACHE_DIR = str(pathlib.Path(cache) / _source_hash())
-    jit = lambda f: numba.njit(f, cache=True, error_model="numpy",  # noqa: E731
+    fm = fastmath_cpu()
+    jit = lambda f: numba.njit(f, cache=True, error_model="numpy", fastmath=fm,  # noqa: E731
                                inline="always" if f.__name__ in INLINE_CPU else "never")
     ns = namespace(jit)
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(run_cpu.__code__, ns, "run_cpu")
     f.__qualname__, f.__module__ = run_cpu.__qualname__, run_cpu.__module__
-    run = numba.njit(f, parallel=True, cache=True, error_model="numpy")
+    run = numba.njit(f, parallel=True, cache=True, error_model="numpy", fastmath=fm)
     # compile (or load) now, under a file lock: processes starting together (pytest workers) compile once,
     # the others wait and load the cached kernel; a call with no members has every argument's type
     folder = pathlib.Path(numba.config.CACHE_DIR)
