@@ -69,7 +69,7 @@ def _wrapper(name: str, orig, i: int, restore, args: list[str], ns: dict):
     g["orig"] = orig
     exec("\n".join(body), g)
     from envs.fused import compile as fc
-    return numba.njit(g[f"w_{name}"], error_model="numpy", fastmath=fc.fastmath_cpu())
+    return numba.njit(g[f"w_{name}"], **fc.device_options(f"w_{name}"))
 
 
 def build():
@@ -82,8 +82,7 @@ def build():
     import numpy as np
     from envs.fused import compile as fc, layout as L, loop
 
-    jit = lambda f: numba.njit(f, error_model="numpy", fastmath=fc.fastmath_cpu(),  # noqa: E731  (as compile.cpu, uncached)
-                               inline="always" if f.__name__ in fc.INLINE_CPU else "never")
+    jit = lambda f: numba.njit(f, **fc.device_options(f.__name__))  # noqa: E731  (as compile.cpu, uncached)
     py = {}
     for m in fc.MODULES:
         mod = importlib.import_module(m)

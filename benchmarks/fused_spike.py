@@ -49,8 +49,7 @@ def main(argv=None) -> int:
     ec = st.EnvConsts.build(backend="planar")
     pc = ec.phys
     cf, ci = host.consts(ec)
-    ns = fc.namespace(lambda f: numba.njit(f, error_model="numpy", fastmath=fc.fastmath_cpu(),  # as compile.cpu builds them
-                                           inline="always" if f.__name__ in fc.INLINE_CPU else "never"))
+    ns = fc.namespace(lambda f: numba.njit(f, **fc.device_options(f.__name__)))  # as compile.cpu builds them
     LCE, ACT, LMTU, LDOT, STIMM = (ns[k] for k in ("LCE", "ACT", "LMTU", "LDOT", "STIMM"))
     adv, consts, n_wk, n_wf = ns["advance_muscles"], ns["muscle_consts"], ns["N_WK"], ns["N_WF"]
     MM, RR, AN, BN, AT, BT, MU, JJ = (ns[k] for k in ("MM", "RR", "AN", "BN", "AT", "BT", "MU", "JJ"))

@@ -30,6 +30,16 @@ def fastmath_cpu() -> set:
     return set() if os.environ.get("NEUROMECH_FUSED_NO_FMA") == "1" else set(FASTMATH_CPU)
 
 
+def device_options(name: str) -> dict:
+    """numba.njit's options for the CPU build of the device function `name` (`cpu`, and
+    benchmarks/fused_profile.py's build). Without numba's reference counting (NRT, `_nrt=False`): the
+    device functions allocate nothing and every array they see is owned by `run_cpu` or a caller, alive
+    for the call; with it, each array passed on or sliced cost an atomic NRT_incref / NRT_decref call,
+    about 50 a step (benchmarks/NOTES.md §6)."""
+    return dict(error_model="numpy", fastmath=fastmath_cpu(), _nrt=False,
+                inline="always" if name in INLINE_CPU else "never")
+
+
 def namespace(decorate) -> dict:
     import importlib
     mods = [importlib.import_module(m) for m in MODULES]
@@ -103,8 +113,7 @@ def cpu():
     cache = os.environ.get("NEUROMECH_NUMBA_CACHE") or str(pathlib.Path(__file__).resolve().parents[2] / ".numba_cache")
     numba.config.CACHE_DIR = str(pathlib.Path(cache) / _source_hash())
     fm = fastmath_cpu()
-    jit = lambda f: numba.njit(f, cache=True, error_model="numpy", fastmath=fm,  # noqa: E731
-                               inline="always" if f.__name__ in INLINE_CPU else "never")
+    jit = lambda f: numba.njit(f, cache=True, **device_options(f.__name__))  # noqa: E731
     ns = namespace(jit)
     ns.update(np=np, prange=numba.prange)
     f = types.FunctionType(run_cpu.__code__, ns, "run_cpu")
