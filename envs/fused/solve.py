@@ -75,7 +75,8 @@ def mass_bias(cf, q, qd, wk):
 # ------------------------------------------------------------------ dense solves (neuromech.dense)
 def lu_solve_aug(wk, n):
     """Solves the augmented (n, n + 1) system in wk[AA] by Gaussian elimination with partial pivoting
-    (LAPACK's `gesv`, as `jnp.linalg.solve` on the CPU); the solution into wk[XX]."""
+    (LAPACK's `gesv`, as `jnp.linalg.solve` on the CPU); the solution into wk[XX]. Leaves the pivots'
+    reciprocals on the diagonal."""
     w = n + 1
     for k in range(n):
         p = k
@@ -90,17 +91,22 @@ def lu_solve_aug(wk, n):
                 t = wk[AA + w * k + c]
                 wk[AA + w * k + c] = wk[AA + w * p + c]
                 wk[AA + w * p + c] = t
-        piv = wk[AA + w * k + k]
+        # the pivot's reciprocal, as LAPACK's getf2 scales the column by it: one division per column
+        # instead of one per row, and the multipliers and back substitution wait on a product, not a
+        # division; kept in the pivot's place (no later step of the elimination reads it)
+        rp = 1.0 / wk[AA + w * k + k]
+        wk[AA + w * k + k] = rp
         for r in range(k + 1, n):
-            f = wk[AA + w * r + k] / piv
-            if f != 0.0:
+            a_rk = wk[AA + w * r + k]
+            if a_rk != 0.0:
+                f = a_rk * rp
                 for c in range(k + 1, w):
                     wk[AA + w * r + c] -= f * wk[AA + w * k + c]
     for k in range(n - 1, -1, -1):
         s = wk[AA + w * k + n]
         for c in range(k + 1, n):
             s -= wk[AA + w * k + c] * wk[XX + c]
-        wk[XX + k] = s / wk[AA + w * k + k]
+        wk[XX + k] = s * wk[AA + w * k + k]
 
 
 def chol_solve_aug(wk, n):
@@ -173,20 +179,25 @@ def _solve_modes(wk, wi, h):
             if wk[GJ + 9 * r + j] != 0.0:
                 nz = 1
         wi[GJNZ + r] = nz
+    # [M - h J^T G J | p_free + h J^T f], row by row of J: each entry gets its rows' terms in the order
+    # of r as a sum over r per entry would; a row with f_r = 0 and G J = 0 (a mode off, a point in the
+    # air: most of the 14) adds nothing and is skipped whole (instead of testing its 9 entries of J)
     for i in range(9):
-        bi = wk[PFREE + i]
-        for r in range(14):
-            jri = wk[JJ + 9 * r + i]
-            if jri != 0.0:
-                bi += h * jri * wk[FF + r]
-        wk[AA + 10 * i + 9] = bi
+        wk[AA + 10 * i + 9] = wk[PFREE + i]
         for j in range(9):
             wk[AA + 10 * i + j] = wk[MM + 9 * i + j]
-        for r in range(14):
+    for r in range(14):
+        fr = wk[FF + r]
+        nz = wi[GJNZ + r] != 0
+        if fr == 0.0 and not nz:
+            continue
+        for i in range(9):
             jri = wk[JJ + 9 * r + i]
-            if jri != 0.0 and wi[GJNZ + r] != 0:
-                for j in range(9):
-                    wk[AA + 10 * i + j] -= h * jri * wk[GJ + 9 * r + j]
+            if jri != 0.0:
+                wk[AA + 10 * i + 9] += h * jri * fr
+                if nz:
+                    for j in range(9):
+                        wk[AA + 10 * i + j] -= h * jri * wk[GJ + 9 * r + j]
     lu_solve_aug(wk, 9)
     for r in range(14):
         if wi[GJNZ + r] != 0:
