@@ -55,7 +55,10 @@ def held(path: str, names: frozenset[str]) -> bool:
 
 
 def ignored(path: str) -> bool:
-    return _git("check-ignore", "-q", path.rstrip("/")).returncode == 0
+    """Whether git ignores the path, as a file or as a folder: a folder pattern (`/results/smoke/`) matches
+    a path without its slash only while the folder exists, and a clean clone has none of the outputs."""
+    p = path.rstrip("/")
+    return any(_git("check-ignore", "-q", q).returncode == 0 for q in (p, p + "/"))
 
 
 def unresolved(text: str, where: str) -> list[str]:
