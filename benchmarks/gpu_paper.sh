@@ -16,6 +16,10 @@
 #                                     them); no stage.json is written
 #   run:CONFIG:MIN[:POP]              `neuromech run CONFIG --max-minutes MIN` into results/beyond/CONFIG_gpu
 #                                     (--resume where one was carried)
+#   wait:NAME:MIN                     wait until the other plan's stage NAME has finished (PB/NAME/stage.json),
+#                                     at most MIN minutes: a GPU stage that reads a CPU stage's folder
+#   sh:SCRIPT:MIN                     `bash benchmarks/SCRIPT.sh` (at most MIN minutes), its files written to
+#                                     $SH_OUT (e.g. a benchmark run alone on the card before the searches)
 # Items joined by '+' (each a whole item, kind first) run at the same time; ';' separates the steps of a plan.
 # e.g. bash benchmarks/gpu_paper.sh 'stage:runner_3ms:7' 'gen:K_search:planar:2;run:human_wide:4+run:human_default:4'
 # NEUROMECH_COMMIT=<sha> names the commit sent: a .git that came with the tree is set aside (it can be an
@@ -45,6 +49,11 @@ stages.run_robustness(pipe, pipe.stage('robustness'), '${a:-cpu}', out, {n: out 
     run) dir=results/beyond/${name}_gpu; local res=; [ -d "$dir/checkpoints" ] && res=--resume
       timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli run "$name" --out "$dir" $res \
         ${a:+--population $a} --max-minutes "$min" > "logs/$tag.log" 2>&1 ;;
+    wait) dir=${PB}/$name/stage.json; local t=0
+      while [ ! -f "$dir" ] && [ $t -lt $(( ${min%.*} * 60 )) ]; do sleep 10; t=$(( t + 10 )); done
+      echo "== ${tag}: $([ -f "$dir" ] && echo "$name finished" || echo "$name not finished") after ${t} s"; return 0 ;;
+    sh) dir=/tmp/sh_$name; mkdir -p "$dir"
+      SH_OUT=$dir timeout $(( ${min%.*} * 60 )) bash "benchmarks/$name.sh" > "logs/$tag.log" 2>&1 ;;
     *) echo "gpu_paper: unknown item $2"; return 1 ;;
   esac
   echo "== $tag rc=$?"; grep -v "Failed to import warp" "logs/$tag.log" | tail -n 6
