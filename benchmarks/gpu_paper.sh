@@ -16,7 +16,7 @@
 #                                     them); no stage.json is written
 #   run:CONFIG:MIN[:POP]              `neuromech run CONFIG --max-minutes MIN` into results/beyond/CONFIG_gpu
 #                                     (--resume where one was carried)
-#   wait:NAME:MIN                     wait until the other plan's stage NAME has finished (PB/NAME/stage.json),
+#   wait:NAME:MIN                     wait until the other plan's stage NAME is done (PB/NAME/stage.json's status),
 #                                     at most MIN minutes: a GPU stage that reads a CPU stage's folder
 #   sh:SCRIPT:MIN                     `bash benchmarks/SCRIPT.sh` (at most MIN minutes), its files written to
 #                                     $SH_OUT (e.g. a benchmark run alone on the card before the searches)
@@ -49,9 +49,10 @@ stages.run_robustness(pipe, pipe.stage('robustness'), '${a:-cpu}', out, {n: out 
     run) dir=results/beyond/${name}_gpu; local res=; [ -d "$dir/checkpoints" ] && res=--resume
       timeout $(( ${min%.*} * 60 + 120 )) python3 -m experiments.cli run "$name" --out "$dir" $res \
         ${a:+--population $a} --max-minutes "$min" > "logs/$tag.log" 2>&1 ;;
-    wait) dir=${PB}/$name/stage.json; local t=0
-      while [ ! -f "$dir" ] && [ $t -lt $(( ${min%.*} * 60 )) ]; do sleep 10; t=$(( t + 10 )); done
-      echo "== ${tag}: $([ -f "$dir" ] && echo "$name finished" || echo "$name not finished") after ${t} s"; return 0 ;;
+    wait) dir=${PB}/$name/stage.json; local t=0  # a stopped stage writes stage.json too: "status": "stopped"
+      done_() { grep -q '"status": "done"' "$dir" 2>/dev/null; }
+      while ! done_ && [ $t -lt $(( ${min%.*} * 60 )) ]; do sleep 10; t=$(( t + 10 )); done
+      echo "== ${tag}: $(done_ && echo "$name finished" || echo "$name not finished") after ${t} s"; return 0 ;;
     sh) dir=/tmp/sh_$name; mkdir -p "$dir"
       SH_OUT=$dir timeout $(( ${min%.*} * 60 )) bash "benchmarks/$name.sh" > "logs/$tag.log" 2>&1 ;;
     *) echo "gpu_paper: unknown item $2"; return 1 ;;
