@@ -26,7 +26,7 @@
 # older one), so that provenance.json records the code that ran (experiments/store/provenance.py)
 [ -n "$NEUROMECH_COMMIT" ] && [ -d .git ] && mv .git /tmp/git_set_aside
 source experiments/device_setup.sh || exit 1
-PB=${PB:-tmp/paper_budget}; CPU_THREADS=${CPU_THREADS:-12}
+PB=${PB:-results/paper_budget}; CPU_THREADS=${CPU_THREADS:-12}
 mkdir -p logs
 lscpu | grep -m1 "Model name"
 item() {  # PLAN ITEM: one item, packed into $OUT/<name>.tgz when it stops
