@@ -179,3 +179,21 @@ def test_a_restart_cut_by_the_deadline_is_reported_but_not_counted_done():
     recs = ipop(problem, cols_of(problem), pop0=4, sigma0=0.1, seed=0, restarts=2, stall=3, tol=1e-4,
                 gens_max=8, evaluate=stand_in(sphere_evaluate(W_STAR)), deadline=0.0, on_restart=seen.append)
     assert recs == [] and [(r["stopped"], r["generations"]) for r in seen] == [("time", 1)]
+
+
+def test_the_study_table_compares_with_humans_at_the_gaits_own_speed():
+    """The human row of a score table is Hamner & Delp's at the rows' target speed: the data's own means at
+    3 m/s, between the neighbouring speeds' means elsewhere (the data has 2, 3, 4 and 5 m/s)."""
+    from experiments.beyond.human_study import table
+    from experiments.figures.human import human_measure_at
+
+    def human_row(rows, speed=None):
+        cells = table(rows, speed)[-1].split("|")
+        return [float(c) for c in (cells[6], cells[7], cells[8], cells[11])]  # steps/s, step m, lean, vGRF
+    at3 = human_row([{"v_tgt": 3.0, "fallen": 1, "w": "x", "J": 2900.0, "branch": "fall"}])
+    assert at3 == [2.80, 1.072, 12.2, 2.40]  # experiments/data/human_running.json at 3 m/s
+    at24 = human_row([], 2.4)
+    for q, got in zip(("step_frequency", "step_length", "trunk_lean", "vgrf_peak"), at24):
+        lo, hi = sorted((human_measure_at(q, 2.0), human_measure_at(q, 3.0)))
+        assert lo - 0.01 <= got <= hi + 0.01
+    assert at24[1] < at3[1] < human_row([], 3.9)[1]  # a human's step lengthens with speed

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-HUMAN_3MS = {"step_freq": 2.804, "step_length": 1.072, "trunk_lean_deg": 12.214}  # experiments/data, 3 m/s
 ZERO_TERMS = dict(cadence_weight=0.0, lean_weight=0.0, lean_sd_weight=0.0, grf_weight=0.0, limit_weight=0.0,
                   speed_weight=0.0)
 
@@ -50,7 +49,7 @@ def score(w_files: list[str], config: str = "human_wide", population: int = 1,
     for i, f in enumerate(w_files):
         g = lambda x: np.asarray(x)[i]  # noqa: E731  (n_per,) of search i
         rows.append(dict(
-            w=str(f), J=float(J[i]), branch=costs.BRANCH_NAMES[int(b[i])],
+            w=str(f), v_tgt=float(base.v_tgt[0]), J=float(J[i]), branch=costs.BRANCH_NAMES[int(b[i])],
             fallen=int(np.sum(g(m.fallen))), C_E=float(np.mean(g(m.cost_of_transport))),
             v_avg=float(np.mean(g(m.v_avg))), step_freq=float(np.mean(g(m.step_freq))),
             step_length=float(np.mean(g(m.step_len_mean))),
@@ -80,8 +79,11 @@ def probe(w_file: str, config: str = "human_wide", probes=PROBES) -> list[dict]:
     return score(labels, config, ws=[np.asarray(w, np.float32) for w in ws])
 
 
-def table(rows: list[dict]) -> list[str]:
-    """A markdown table of `score` rows with the human 3 m/s means as the last row."""
+def table(rows: list[dict], speed: float | None = None) -> list[str]:
+    """A markdown table of `score` rows with the human means at `speed` m/s (default: the rows' target speed,
+    3.0 where they hold none) as the last row (Hamner & Delp 2013, linear between its 2, 3, 4 and 5 m/s)."""
+    from experiments.figures.human import human_measure_at
+    speed = float(speed if speed is not None else rows[0].get("v_tgt", 3.0) if rows else 3.0)
     head = ("| w | J (Eq. 2) | branch | C_E J/(kg m) | v_avg m/s | steps/s | step m | trunk mean deg | "
             "trunk sd deg | d_steady | vGRF peak BW |")
     out = [head, "|" + "---|" * 11]
@@ -92,9 +94,10 @@ def table(rows: list[dict]) -> list[str]:
         out.append(f"| {r['w']} | {r['J']:.3f} | {r['branch']} | {r['C_E']:.3f} | {r['v_avg']:.3f} | "
                    f"{r['step_freq']:.2f} | {r['step_length']:.3f} | {r['trunk_lean_deg']:.1f} | "
                    f"{r['trunk_sd_deg']:.1f} | {r['d_steady']:.2f} | {r['grf_peak']:.2f} |")
-    h = HUMAN_3MS
-    out.append(f"| human 3.0 m/s (Hamner & Delp 2013) | | | | 3.0 | {h['step_freq']:.2f} | {h['step_length']:.3f} | "
-               f"{h['trunk_lean_deg']:.1f} | | | 2.40 |")
+    h = {q: human_measure_at(q, speed) for q in ("step_frequency", "step_length", "trunk_lean", "vgrf_peak")}
+    where = "" if speed in (2.0, 3.0, 4.0, 5.0) else ", interpolated"
+    out.append(f"| human {speed:.1f} m/s (Hamner & Delp 2013{where}) | | | | {speed:.1f} | {h['step_frequency']:.2f} | "
+               f"{h['step_length']:.3f} | {h['trunk_lean']:.1f} | | | {h['vgrf_peak']:.2f} |")
     return out
 
 

@@ -75,6 +75,16 @@ def human_measure(quantity: str, speed: float) -> dict | None:
     return min(cands, key=lambda m: 0.0 if m.get("speed_m_s") is None else abs(m["speed_m_s"] - speed))
 
 
+def human_measure_at(quantity: str, speed: float) -> float | None:
+    """The human mean of `quantity` at `speed` (m/s), linear between the data's speeds (2, 3, 4, 5 m/s for
+    Hamner & Delp 2013), the end value outside them."""
+    pts = sorted((m["speed_m_s"], m["mean"]) for m in load()["measures"]
+                 if m["quantity"] == quantity and m.get("speed_m_s") is not None)
+    if not pts:
+        return None
+    return float(np.interp(speed, [v for v, _ in pts], [x for _, x in pts]))
+
+
 def gait_measures(t: np.ndarray, fz: np.ndarray, knee_flex_deg: np.ndarray, trunk_deg: np.ndarray,
                   x: np.ndarray, weight: float, t0: float, t1: float, cost_of_transport: float,
                   fz_peak: np.ndarray | None = None) -> dict:
