@@ -9,8 +9,8 @@
 # the folders still being written ($PB, results/beyond/*_gpu, logs) as $OUT/snapshot.tgz: whatever the next
 # command finds, the last good checkpoints have come back. The same environment as gpu_paper.sh (PB,
 # NEUROMECH_COMMIT, CPU_CORES, GPU_CORES, CPU_THREADS), given to `start`; `collect` reads PB from what `start`
-# wrote ($VISIT/env), not from its own environment: a `collect` without PB once packed the default folder and
-# left a 16-minute w_sweep behind on the machine.
+# wrote ($VISIT/env), not from its own environment, so that a later command cannot pack another folder than the
+# one the searches write.
 VISIT=${VISIT:-/tmp/visit}
 collect() {
   PB=$(cat "$VISIT/env" 2>/dev/null) || { echo "gpu_detach: no visit started in $VISIT" >&2; return 1; }

@@ -1,5 +1,5 @@
 """Brings a device visit's archives (benchmarks/gpu_paper.sh, gpu_detach.sh: `<item>.tgz`, `snapshot.tgz`) into
-the checkout, so that an unfinished search travels to the next session in git:
+the checkout, so that an unfinished search is kept in git and continues from any clone:
 
     python benchmarks/unpack_visit.py DIR_OR_TGZ... [--overwrite]
 
@@ -57,7 +57,7 @@ def trim(folder: Path) -> None:
         ck.rmdir()
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, root: Path = ROOT) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("paths", nargs="+", type=Path, help="archives, or folders holding them (files_at)")
     ap.add_argument("--overwrite", action="store_true", help="replace a folder even where it loses history rows")
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as tmp, tarfile.open(arc) as tf:
             tf.extractall(tmp, filter="data")
             for rel in folders(Path(tmp)):
-                new, old = Path(tmp) / rel, ROOT / rel
+                new, old = Path(tmp) / rel, root / rel
                 if old.exists() and not continues(old, new) and not a.overwrite:
                     print(f"{arc.name}: {rel} would lose history rows of the checkout's copy; left as it is "
                           "(--overwrite replaces it)", file=sys.stderr)
