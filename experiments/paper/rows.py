@@ -171,12 +171,13 @@ def sweep(res: Path, counted_v: list[float] | None = None) -> Row:
     if counted_v is not None:
         good = [v for v in good if v in counted_v]
     grid = [round(float(v), 2) for v in sw["v_tgt"]]
-    by = "also on speed on the unseen courses" if counted_v is not None else "(search courses only)"
+    by = (f", {len(good)} of them also on speed on the unseen courses" if counted_v is not None
+          else " (the unseen courses not run yet)")
     if good:
         lo, hi = min(good), max(good)
         gaps = [v for v in grid if lo < v < hi and v not in good]
-        ours = (f"steady and within {V_TOL} m/s on every search course at {n_search} of {len(grid)} speeds, "
-                f"{len(good)} of them {by}: {lo:.1f} … {hi:.1f} m/s"
+        ours = (f"steady and within {V_TOL} m/s on every search course at {n_search} of {len(grid)} speeds"
+                f"{by}: {lo:.1f} … {hi:.1f} m/s"
                 + (f" except {', '.join(f'{v:.1f}' for v in gaps)}" if gaps else ""))
     else:
         lo = hi = None
