@@ -57,8 +57,9 @@ def _stances(fz_leg: np.ndarray, dt: float, t0: float):
 
 
 def measure(w: np.ndarray, v: float, t_end: float, settle: float, dt: float, backend: str,
-            th: costs.Thresholds, substeps: int = 1, muscle_substeps: int = 1) -> dict:
-    ec = st.EnvConsts.build(dt=dt, backend=backend, substeps=substeps, muscle_substeps=muscle_substeps)
+            th: costs.Thresholds, substeps: int = 1, muscle_substeps: int = 1, ce_velocity: str = "end_state") -> dict:
+    ec = st.EnvConsts.build(dt=dt, backend=backend, substeps=substeps, muscle_substeps=muscle_substeps,
+                            ce_velocity=ce_velocity)
     sc = scenario.make([v], t_end=t_end, settle=settle, v_start=v)  # the running start at the target
     n = int(round(t_end / dt))
     traj, m = jax.jit(lambda w: rollout.record(ec, w, jnp.zeros(5), sc, n, 1))(jnp.asarray(w, jnp.float32))
@@ -146,6 +147,8 @@ def main(argv=None) -> int:
     p.add_argument("--muscle-substeps", type=int, default=physics.MUSCLE_SUBSTEPS, help="muscle substeps (with --dts)")
     p.add_argument("--rows", type=str, default=None,
                    help="dt_ms:substeps:muscle_substeps,... in table order, the last the reference (overrides --dts)")
+    p.add_argument("--ce-velocity", choices=("end_state", "implicit_step"), default="end_state",
+                   help="the CE velocity the muscles report (envs.physics.CE_VELOCITIES; docs/model.md)")
     p.add_argument("--md", type=str, default=None, help="write the table as markdown here")
     p.add_argument("--json", type=str, default=None, help="write the rows as JSON here")
     a = p.parse_args(argv)
@@ -162,7 +165,7 @@ def main(argv=None) -> int:
         plan = [(d, ns, a.muscle_substeps) for d, ns in zip(dts, subs)]
     for d, ns, nm in plan:
         try:
-            r = measure(w, a.v, a.t, a.settle, d * 1e-3, a.backend, th, ns, nm)
+            r = measure(w, a.v, a.t, a.settle, d * 1e-3, a.backend, th, ns, nm, a.ce_velocity)
             r["substeps"], r["muscle_substeps"] = ns, nm
         except ValueError as e:  # e.g. a dt that does not divide the neural delays
             r = {"dt_ms": d, "substeps": ns, "muscle_substeps": nm, "error": str(e).split(";")[0]}

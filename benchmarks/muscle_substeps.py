@@ -47,6 +47,45 @@ def record(w: np.ndarray, v: float, t_end: float, dt: float):
     return ec, np.asarray(traj.phi), np.asarray(traj.stim), np.asarray(traj.done), np.asarray(traj.qvel)
 
 
+def advance_newton(mc, ms, stim, l_mtu, h: float):
+    """A candidate, not the plant: `muscles.advance`'s linearly implicit Euler step plus one Newton correction
+    of its implicit equation l' = l + h v(l'), returning the state and the step's own CE velocity (l' - l)/h
+    (m/s), the velocity the integrator moved the CE by, instead of v evaluated at the new state."""
+    act = muscles.activate(mc, ms.act, stim, h)
+
+    def vel(x):
+        return muscles._velocity(mc, x, l_mtu, act)[0]
+
+    v0, dv = jax.jvp(vel, (ms.l_ce,), (jnp.ones_like(ms.l_ce),))
+    ln = ms.l_ce + h * v0 / (1.0 - h * jnp.minimum(dv, 0.0))
+    v1, dv1 = jax.jvp(vel, (ln,), (jnp.ones_like(ln),))
+    ln = ln - (ln - ms.l_ce - h * v1) / (1.0 - h * jnp.minimum(dv1, 0.0))
+    ln = jnp.maximum(ln, 0.05 * mc.l_opt)
+    return muscles.MuscleState(l_ce=ln, act=act), (ln - ms.l_ce) / h
+
+
+def integrate_newton(mc, l_mtu: np.ndarray, stim: np.ndarray, dt: float, n_sub: int, act0, lce0):
+    """`integrate` on `advance_newton`: (step-mean force (n, 2, 9) N, the last substep's velocity (n, 2, 9) l_opt/s)."""
+    h = dt / n_sub
+
+    def one(ms, xs):
+        l0, l1, s = xs
+
+        def sub(k, c):
+            ms, f, _ = c
+            lm = l0 + (l1 - l0) * ((k + 1) / n_sub)
+            ms, v = advance_newton(mc, ms, s, lm, h)
+            return ms, f + muscles.f_se(mc, lm - ms.l_ce) * mc.f_max, v
+
+        ms, f, v = jax.lax.fori_loop(0, n_sub, sub, (ms, jnp.zeros_like(l0), jnp.zeros_like(l0)))
+        return ms, (f / n_sub, v / mc.l_opt)
+
+    ms0 = muscles.MuscleState(l_ce=lce0, act=act0)
+    xs = (jnp.asarray(l_mtu[:-1]), jnp.asarray(l_mtu[1:]), jnp.asarray(stim))
+    _, (f, v) = jax.jit(lambda ms, xs: jax.lax.scan(one, ms, xs))(ms0, xs)
+    return np.asarray(f, np.float64), np.asarray(v, np.float64)
+
+
 def integrate(mc, l_mtu: np.ndarray, stim: np.ndarray, dt: float, n_sub: int, act0, lce0):
     """Each MTU along l_mtu (n+1, 2, 9), step i from l_mtu[i] to l_mtu[i+1] under stim[i]: the step-mean
     force (n, 2, 9) N, as `envs.physics._advance_muscles` hands it to the skeleton, and the end-of-step
@@ -99,6 +138,9 @@ def main() -> None:
     # the work on the skeleton: -F dl_mtu (a shortening MTU under tension does positive work)
     dl = np.diff(seg_l, axis=0)[iw:]
     fmax = np.asarray(mc.f_max, np.float64)
+    f_nw, v_nw = (x[iw:] for x in integrate_newton(mc, seg_l, seg_s, a.dt, NS[0], act0, lce0))
+    nw_rms = np.sqrt(((v_nw - v_ref) ** 2).mean(axis=0))
+    nw_bias = (f_nw - ref).mean(axis=0) / fmax
     t_win = a.window
     rows = []
     for ns in NS:
@@ -113,7 +155,8 @@ def main() -> None:
                 rows.append(dict(n_sub=ns, leg="rl"[leg], muscle=name, bias_fmax=float(bias[leg, m]),
                                  rms_fmax=float(rms[leg, m]), power_bias_W=float(work[leg, m]),
                                  v_rms=float(v_rms[leg, m]), v_ref_rms=float(np.sqrt((v_ref[:, leg, m] ** 2).mean())),
-                                 v_mean_rms=float(vm_rms[leg, m]),
+                                 v_mean_rms=float(vm_rms[leg, m]), newton_v_rms=float(nw_rms[leg, m]),
+                                 newton_bias_fmax=float(nw_bias[leg, m]),
                                  mean_force_N=float(ref[:, leg, m].mean())))
     meta = dict(w=a.w_json, v=a.v, t=a.t, window=a.window, dt=a.dt, n_ref=N_REF,
                 date=datetime.date.today().isoformat(), machine=f"{platform.machine()} CPU",
@@ -135,8 +178,9 @@ def table(rows: list[dict], meta: dict) -> str:
     head = ("| muscle | mean force (N) | " + " | ".join(f"bias n={n} (% F_max)" for n in NS)
             + f" | RMS n={NS[0]} (% F_max) | power bias n={NS[0]} (W) | v_CE RMS (l_opt/s) | "
             + " | ".join(f"v_CE error RMS n={n} (l_opt/s)" for n in NS)
-            + f" | step-mean v_CE error RMS n={NS[0]} (l_opt/s) |")
-    lines = [head, "|" + "---|" * (7 + 2 * len(NS))]
+            + f" | step-mean v_CE error RMS n={NS[0]} (l_opt/s) | one Newton correction, n={NS[0]}: step v_CE error"
+            " RMS (l_opt/s) | and force bias (% F_max) |")
+    lines = [head, "|" + "---|" * (8 + 2 * len(NS))]
     for name in MUSCLES:
         d = by[name]
         mean = lambda n, k: float(np.mean([r[k] for r in d[n]]))  # noqa: E731
@@ -144,10 +188,13 @@ def table(rows: list[dict], meta: dict) -> str:
                      + " | ".join(f"{100 * mean(n, 'bias_fmax'):+.3f}" for n in NS)
                      + f" | {100 * mean(NS[0], 'rms_fmax'):.3f} | {sum(r['power_bias_W'] for r in d[NS[0]]):+.2f}"
                      + f" | {mean(NS[0], 'v_ref_rms'):.3f} | " + " | ".join(f"{mean(n, 'v_rms'):.4f}" for n in NS)
-                     + f" | {mean(NS[0], 'v_mean_rms'):.4f} |")
+                     + f" | {mean(NS[0], 'v_mean_rms'):.4f} | {mean(NS[0], 'newton_v_rms'):.4f}"
+                     + f" | {100 * mean(NS[0], 'newton_bias_fmax'):+.3f} |")
     foot = (f"\nEach MTU alone along the recorded lengths and stimulations of `{meta['w']}` ({meta['v']} m/s, flat, "
             f"the last {meta['window']} s of {meta['t']} s, dt {meta['dt'] * 1e3:g} ms), n substeps per step against "
-            f"n = {meta['n_ref']}; both legs' mean (the power bias: both legs' sum). {meta['date']}, {meta['machine']}, "
+            f"n = {meta['n_ref']} (the plant's update, its end-of-step velocity); both legs' mean (the power bias: "
+            "both legs' sum). The last two columns: `advance_newton`, a candidate update (one Newton correction per "
+            f"substep, the sensed velocity the step's own), not the plant. {meta['date']}, {meta['machine']}, "
             f"jax {meta['jax']}, float32, `{meta['command']}`\n")
     return "\n".join(lines) + "\n" + foot
 

@@ -22,6 +22,7 @@ BACKENDS = ("mjx", "planar")  # MJX, or the planar Lagrangian of `neuromech.plan
 # CHOICE: 8 muscle substeps bring a 0.5 ms step within 2 % of the finest step on every gait measure
 # for 26 % more time per step (docs/model.md, the dt table; 4 plant substeps cost 5x)
 MUSCLE_SUBSTEPS = 8
+CE_VELOCITIES = ("end_state", "implicit_step")  # neuromech.muscles.advance: the CE velocity reported
 
 
 @struct.dataclass
@@ -42,10 +43,14 @@ class PhysConsts:
     # dt/(substeps * muscle_substeps) along the MTU lengths the step predicts, and the skeleton takes
     # their mean force (docs/model.md, dt table: the plant step's error is the muscles')
     muscle_substeps: int = struct.field(pytree_node=False, default=MUSCLE_SUBSTEPS)
+    # the CE velocity the muscles report (`neuromech.muscles.advance`): "end_state" (every result so far) or
+    # "implicit_step" (a candidate, docs/model.md, the sensed CE velocity; the JAX step only)
+    ce_velocity: str = struct.field(pytree_node=False, default="end_state")
 
     @staticmethod
     def build(body: Body = DEFAULT, dt: float = 5e-4, dtype=jnp.float32, backend: str = "mjx",
-              substeps: int = 1, muscle_substeps: int = MUSCLE_SUBSTEPS) -> "PhysConsts":
+              substeps: int = 1, muscle_substeps: int = MUSCLE_SUBSTEPS,
+              ce_velocity: str = "end_state") -> "PhysConsts":
         if not 0.0 < dt <= 1e-3:
             raise ValueError(f"dt = {dt} s is outside (0, 1e-3] s: the contact and muscle laws need dt <= 1 ms")
         if backend not in BACKENDS:
@@ -54,12 +59,14 @@ class PhysConsts:
             raise ValueError(f"substeps = {substeps!r} must be an int in [1, 16]")
         if not (isinstance(muscle_substeps, int) and 1 <= muscle_substeps <= 32):
             raise ValueError(f"muscle_substeps = {muscle_substeps!r} must be an int in [1, 32]")
+        if ce_velocity not in CE_VELOCITIES:
+            raise ValueError(f"ce_velocity {ce_velocity!r} is not one of {CE_VELOCITIES}")
         m = skeleton.mjx_model(body, dt)
         return PhysConsts(model=m, data0=mjx.make_data(m), mtu=muscles.MtuConsts.from_body(body, dtype),
                           contact=contact.ContactConsts.from_body(body.contact),
                           limits=limits.LimitConsts.from_body(body.limits, dtype),
                           seg=body.seg, dt=float(dt), weight=float(body.seg.weight), backend=backend,
-                          substeps=substeps, muscle_substeps=muscle_substeps)
+                          substeps=substeps, muscle_substeps=muscle_substeps, ce_velocity=ce_velocity)
 
 
 @struct.dataclass
@@ -160,12 +167,12 @@ def _advance_muscles(pc: PhysConsts, mus: muscles.MuscleState, stim: jnp.ndarray
     f_mtu (2, 9) N averaged over the substeps: the force whose impulse the skeleton step applies)."""
     n = pc.muscle_substeps
     if n == 1:  # the plant of the results found before 2026-12-17: the start-of-step length, kept so they replay
-        mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu, h)
+        mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu, h, pc.ce_velocity)
         return mus, mo, mo.f_mtu
     l_dot = jax.jvp(lambda phi: muscles.mtu_length(pc.mtu, phi), (sd.phi,), (sd.rate,))[1]  # (2, 9) m/s
     f_sum = jnp.zeros_like(sd.l_mtu)
     for k in range(n):  # unrolled: n is small and static
-        mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu + ((k + 1) * h / n) * l_dot, h / n)
+        mus, mo = muscles.advance(pc.mtu, mus, stim, sd.l_mtu + ((k + 1) * h / n) * l_dot, h / n, pc.ce_velocity)
         f_sum = f_sum + mo.f_mtu
     return mus, mo, f_sum / n
 

@@ -99,14 +99,15 @@ class EnvConsts:
     def build(body: Body = DEFAULT, dt: float = 5e-4, energy: str = "umberger2003", add_basal: bool = False,
               dtype=jnp.float32, backend: str = "mjx", substeps: int = 1,
               muscle_substeps: int = physics.MUSCLE_SUBSTEPS, sensor_noise: bool = False,
-              kernel: str = "jax", swing_alpha: str = "muscle") -> "EnvConsts":
+              kernel: str = "jax", swing_alpha: str = "muscle", ce_velocity: str = "end_state") -> "EnvConsts":
         if energy not in ("umberger2003", "wang2012"):
             raise ValueError(f"energy model {energy!r} is not one of 'umberger2003', 'wang2012'")
         if kernel not in ("jax", "fused"):
             raise ValueError(f"kernel {kernel!r} is not one of 'jax', 'fused'")
         aff = sensors.delay_steps(body, dt)
         eff = sensors.efferent_steps(body, dt)
-        ec = EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps, muscle_substeps), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype, swing_alpha=swing_alpha),
+        ec = EnvConsts(phys=physics.PhysConsts.build(body, dt, dtype, backend, substeps, muscle_substeps,
+                                                             ce_velocity), ctrl=reflex.CtrlConsts.from_body(body, dt, dtype=dtype, swing_alpha=swing_alpha),
                          aff_steps=jnp.asarray(aff), eff_steps=jnp.asarray(eff), n_aff=delay.length_for(aff),
                          n_eff=delay.length_for(eff), energy=energy, add_basal=add_basal, body=body,
                          sensor_noise=bool(sensor_noise), kernel=kernel)

@@ -153,11 +153,16 @@ def activate(mc: MtuConsts, act: jnp.ndarray, stim: jnp.ndarray, dt: float) -> j
     return act + (stim - act) * (1.0 - np.exp(-dt / mc.tau_act))
 
 
-def advance(mc: MtuConsts, ms: MuscleState, stim: jnp.ndarray, l_mtu: jnp.ndarray, dt: float):
+def advance(mc: MtuConsts, ms: MuscleState, stim: jnp.ndarray, l_mtu: jnp.ndarray, dt: float,
+            ce_velocity: str = "end_state"):
     """One step: activation, then l_ce by linearly implicit Euler at the new MTU length.
 
     stim (2,9) in [0.01, 1]; l_mtu (2,9) m at the end of the step. Returns (MuscleState, MuscleOut)
-    with forces at the new state.
+    with forces at the new state. ce_velocity: the velocity reported (the sensors', the metabolic model's):
+    "end_state", the force-velocity law at the new state (the plant of every result so far); "implicit_step",
+    the step's own velocity (l_ce' - l_ce)/dt after one Newton correction of the implicit equation
+    l_ce' = l_ce + dt v(l_ce'). At low activation the CE is stiff and the first differs from the converged
+    velocity by O(1) at 8 substeps while the forces converge (docs/model.md, the sensed CE velocity).
     """
     act = activate(mc, ms.act, stim, dt)
 
@@ -166,8 +171,15 @@ def advance(mc: MtuConsts, ms: MuscleState, stim: jnp.ndarray, l_mtu: jnp.ndarra
 
     v0, dvdl = jax.jvp(vel, (ms.l_ce,), (jnp.ones_like(ms.l_ce),))
     l_ce = ms.l_ce + dt * v0 / (1.0 - dt * jnp.minimum(dvdl, 0.0))
+    if ce_velocity == "implicit_step":
+        v1, dv1 = jax.jvp(vel, (l_ce,), (jnp.ones_like(l_ce),))
+        l_ce = l_ce - (l_ce - ms.l_ce - dt * v1) / (1.0 - dt * jnp.minimum(dv1, 0.0))
+    elif ce_velocity != "end_state":
+        raise ValueError(f"ce_velocity {ce_velocity!r} is not one of 'end_state', 'implicit_step'")
     l_ce = jnp.maximum(l_ce, 0.05 * mc.l_opt)  # floor against collapse under extreme states
     v, fse, fl, fv = _velocity(mc, l_ce, l_mtu, act)
+    if ce_velocity == "implicit_step":
+        v = (l_ce - ms.l_ce) / dt
     out = MuscleOut(f_mtu=fse * mc.f_max, f_ce=act * fl * fv * mc.f_max, l_ce_norm=l_ce / mc.l_opt,
                     v_ce_norm=v / mc.l_opt, v_ce=v, f_l=fl)
     return MuscleState(l_ce=l_ce, act=act), out

@@ -158,3 +158,38 @@ def test_tendon_force_is_monotone_in_mtu_stretch(leg_muscle):
     f = [float(muscles.f_se(mc, jnp.asarray(np.broadcast_to(T.l_slack * s, (2, 9)), jnp.float32))[leg, m])
          for s in np.linspace(0.98, 1.06, 9)]
     assert f[0] == 0.0 and all(b > a for a, b in zip(f[2:], f[3:]))
+
+
+def test_the_implicit_step_velocity_converges_where_the_end_state_velocity_does_not():
+    """At minimal activation a lengthening MTU (0.1 m/s from a flexed posture) drives the CE on its stiff
+    branch: the force-velocity law read at the end of each of 8 substeps of 0.5 ms misses the CE velocity of
+    256 substeps by more than 0.15 l_opt/s (HFL, GLU), the step's own velocity after one Newton correction
+    (ce_velocity = "implicit_step") by under 0.03 l_opt/s for every muscle, and the two report the same
+    tendon force within 0.1 % of F_max (docs/model.md, the sensed CE velocity)."""
+    mc = muscles.MtuConsts.from_body(DEFAULT)
+    l0 = muscles.mtu_length(mc, jnp.full((2, 3), 0.9 * math.pi))
+    act = jnp.full((2, 9), 0.01)
+    start = muscles.MuscleState(l_ce=muscles.equilibrium_l_ce(mc, l0, act), act=act)
+    dt, rate, steps = 5e-4, 0.1, 100
+
+    def run(n, mode):
+        h = dt / n
+
+        def one(ms, i):
+            def sub(k, c):
+                ms, _ = c
+                ms, mo = muscles.advance(mc, ms, act, l0 + rate * ((i * n + k + 1) * h), h, mode)
+                return ms, mo
+            return jax.lax.fori_loop(0, n, sub, (ms, muscles.observe(mc, ms, l0)))
+
+        _, mo = jax.jit(lambda ms: jax.lax.scan(one, ms, jnp.arange(steps)))(start)
+        return np.asarray(mo.v_ce_norm[50:, 0]), np.asarray(mo.f_mtu[50:, 0])
+
+    v_ref, f_ref = run(256, "end_state")
+    v_end, f_end = run(8, "end_state")
+    v_imp, f_imp = run(8, "implicit_step")
+    assert np.abs(v_end - v_ref).max(axis=0)[[0, 1]].min() > 0.15
+    assert np.abs(v_imp - v_ref).max() < 0.03
+    assert (np.abs(f_imp - f_end).max(axis=0) / T.f_max).max() < 1e-3
+    with pytest.raises(ValueError, match="ce_velocity"):
+        muscles.advance(mc, start, act, l0, dt, "midpoint")

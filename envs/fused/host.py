@@ -30,6 +30,8 @@ def check(ec) -> None:
         problems.append(f"backend {pc.backend!r} (the fused kernel implements the planar skeleton)")
     if pc.substeps != 1:
         problems.append(f"substeps = {pc.substeps} (the fused kernel takes one plant step per dt)")
+    if pc.ce_velocity != "end_state":
+        problems.append(f"ce_velocity = {pc.ce_velocity!r} (the kernel's muscles report the end-state velocity)")
     if ec.sensor_noise:
         problems.append("sensor noise (its draws are JAX's PRNG)")
     if ec.ctrl.swing_alpha != "muscle":
