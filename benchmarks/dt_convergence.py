@@ -147,7 +147,7 @@ def main(argv=None) -> int:
     p.add_argument("--muscle-substeps", type=int, default=physics.MUSCLE_SUBSTEPS, help="muscle substeps (with --dts)")
     p.add_argument("--rows", type=str, default=None,
                    help="dt_ms:substeps:muscle_substeps,... in table order, the last the reference (overrides --dts)")
-    p.add_argument("--ce-velocity", choices=("end_state", "implicit_step"), default="end_state",
+    p.add_argument("--ce-velocity", choices=physics.CE_VELOCITIES, default="end_state",
                    help="the CE velocity the muscles report (envs.physics.CE_VELOCITIES; docs/model.md)")
     p.add_argument("--md", type=str, default=None, help="write the table as markdown here")
     p.add_argument("--json", type=str, default=None, help="write the rows as JSON here")

@@ -7,7 +7,8 @@ the recorded MTU lengths (linear in time within a step) and stimulations, with n
 substeps per step, from the same start (static equilibrium at the recorded activation, 0.2 s before the
 window). Against n = N_REF, per muscle: the bias of the step-mean force (the force whose impulse the skeleton
 gets) over the window and its RMS, both over F_max, and the bias of the work the MTU does on the skeleton.
-A closed-loop dt table (`benchmarks/dt_convergence.py`) says whether a gait's measures move with the substeps;
+The last two columns are the candidate update `ce_velocity = "implicit_step"` of
+`neuromech.muscles.advance` at n = 8. A closed-loop dt table (`benchmarks/dt_convergence.py`) says whether a gait's measures move with the substeps;
 this says which muscle moves them.
 
     python benchmarks/muscle_substeps.py results/beyond/human_hold_grf1000_pb_gpu/best_w.json --v 3.0 \
@@ -47,25 +48,12 @@ def record(w: np.ndarray, v: float, t_end: float, dt: float):
     return ec, np.asarray(traj.phi), np.asarray(traj.stim), np.asarray(traj.done), np.asarray(traj.qvel)
 
 
-def advance_newton(mc, ms, stim, l_mtu, h: float):
-    """A candidate, not the plant: `muscles.advance`'s linearly implicit Euler step plus one Newton correction
-    of its implicit equation l' = l + h v(l'), returning the state and the step's own CE velocity (l' - l)/h
-    (m/s), the velocity the integrator moved the CE by, instead of v evaluated at the new state."""
-    act = muscles.activate(mc, ms.act, stim, h)
-
-    def vel(x):
-        return muscles._velocity(mc, x, l_mtu, act)[0]
-
-    v0, dv = jax.jvp(vel, (ms.l_ce,), (jnp.ones_like(ms.l_ce),))
-    ln = ms.l_ce + h * v0 / (1.0 - h * jnp.minimum(dv, 0.0))
-    v1, dv1 = jax.jvp(vel, (ln,), (jnp.ones_like(ln),))
-    ln = ln - (ln - ms.l_ce - h * v1) / (1.0 - h * jnp.minimum(dv1, 0.0))
-    ln = jnp.maximum(ln, 0.05 * mc.l_opt)
-    return muscles.MuscleState(l_ce=ln, act=act), (ln - ms.l_ce) / h
-
-
-def integrate_newton(mc, l_mtu: np.ndarray, stim: np.ndarray, dt: float, n_sub: int, act0, lce0):
-    """`integrate` on `advance_newton`: (step-mean force (n, 2, 9) N, the last substep's velocity (n, 2, 9) l_opt/s)."""
+def integrate(mc, l_mtu: np.ndarray, stim: np.ndarray, dt: float, n_sub: int, act0, lce0,
+              ce_velocity: str = "end_state"):
+    """Each MTU along l_mtu (n+1, 2, 9), step i from l_mtu[i] to l_mtu[i+1] under stim[i], by
+    `muscles.advance` with `ce_velocity`: the step-mean force (n, 2, 9) N, as `envs.physics._advance_muscles`
+    hands it to the skeleton, the CE velocity the last substep reports (n, 2, 9) in l_opt/s, what the sensors
+    read (the swing reflexes' velocity terms), and the step's mean CE velocity (n, 2, 9) in l_opt/s."""
     h = dt / n_sub
 
     def one(ms, xs):
@@ -73,34 +61,10 @@ def integrate_newton(mc, l_mtu: np.ndarray, stim: np.ndarray, dt: float, n_sub: 
 
         def sub(k, c):
             ms, f, _ = c
-            lm = l0 + (l1 - l0) * ((k + 1) / n_sub)
-            ms, v = advance_newton(mc, ms, s, lm, h)
-            return ms, f + muscles.f_se(mc, lm - ms.l_ce) * mc.f_max, v
+            ms, mo = muscles.advance(mc, ms, s, l0 + (l1 - l0) * ((k + 1) / n_sub), h, ce_velocity)
+            return ms, f + mo.f_mtu, mo.v_ce_norm
 
-        ms, f, v = jax.lax.fori_loop(0, n_sub, sub, (ms, jnp.zeros_like(l0), jnp.zeros_like(l0)))
-        return ms, (f / n_sub, v / mc.l_opt)
-
-    ms0 = muscles.MuscleState(l_ce=lce0, act=act0)
-    xs = (jnp.asarray(l_mtu[:-1]), jnp.asarray(l_mtu[1:]), jnp.asarray(stim))
-    _, (f, v) = jax.jit(lambda ms, xs: jax.lax.scan(one, ms, xs))(ms0, xs)
-    return np.asarray(f, np.float64), np.asarray(v, np.float64)
-
-
-def integrate(mc, l_mtu: np.ndarray, stim: np.ndarray, dt: float, n_sub: int, act0, lce0):
-    """Each MTU along l_mtu (n+1, 2, 9), step i from l_mtu[i] to l_mtu[i+1] under stim[i]: the step-mean
-    force (n, 2, 9) N, as `envs.physics._advance_muscles` hands it to the skeleton, and the end-of-step
-    CE velocity (n, 2, 9) in l_opt/s, what the sensors read (the swing reflexes' velocity terms)."""
-    h = dt / n_sub
-
-    def one(ms, xs):
-        l0, l1, s = xs
-        def sub(k, c):
-            ms, f = c
-            ms, mo = muscles.advance(mc, ms, s, l0 + (l1 - l0) * ((k + 1) / n_sub), h)
-            return ms, f + mo.f_mtu
-
-        ms, f = jax.lax.fori_loop(0, n_sub, sub, (ms, jnp.zeros_like(l0)))
-        v_n = muscles.observe(mc, ms, l1).v_ce_norm
+        ms, f, v_n = jax.lax.fori_loop(0, n_sub, sub, (ms, jnp.zeros_like(l0), jnp.zeros_like(l0)))
         return ms, (f / n_sub, v_n, ms.l_ce)
 
     ms0 = muscles.MuscleState(l_ce=lce0, act=act0)
@@ -138,7 +102,7 @@ def main() -> None:
     # the work on the skeleton: -F dl_mtu (a shortening MTU under tension does positive work)
     dl = np.diff(seg_l, axis=0)[iw:]
     fmax = np.asarray(mc.f_max, np.float64)
-    f_nw, v_nw = (x[iw:] for x in integrate_newton(mc, seg_l, seg_s, a.dt, NS[0], act0, lce0))
+    f_nw, v_nw, _ = (x[iw:] for x in integrate(mc, seg_l, seg_s, a.dt, NS[0], act0, lce0, "implicit_step"))
     nw_rms = np.sqrt(((v_nw - v_ref) ** 2).mean(axis=0))
     nw_bias = (f_nw - ref).mean(axis=0) / fmax
     t_win = a.window
@@ -193,8 +157,9 @@ def table(rows: list[dict], meta: dict) -> str:
     foot = (f"\nEach MTU alone along the recorded lengths and stimulations of `{meta['w']}` ({meta['v']} m/s, flat, "
             f"the last {meta['window']} s of {meta['t']} s, dt {meta['dt'] * 1e3:g} ms), n substeps per step against "
             f"n = {meta['n_ref']} (the plant's update, its end-of-step velocity); both legs' mean (the power bias: "
-            "both legs' sum). The last two columns: `advance_newton`, a candidate update (one Newton correction per "
-            f"substep, the sensed velocity the step's own), not the plant. {meta['date']}, {meta['machine']}, "
+            "both legs' sum). The last two columns: `ce_velocity = \"implicit_step\"` of "
+            f"`neuromech.muscles.advance`, a candidate update (one Newton correction per substep, the reported velocity "
+            f"the step's own), not the default plant. {meta['date']}, {meta['machine']}, "
             f"jax {meta['jax']}, float32, `{meta['command']}`\n")
     return "\n".join(lines) + "\n" + foot
 

@@ -22,7 +22,7 @@ BACKENDS = ("mjx", "planar")  # MJX, or the planar Lagrangian of `neuromech.plan
 # CHOICE: 8 muscle substeps bring a 0.5 ms step within 2 % of the finest step on every gait measure
 # for 26 % more time per step (docs/model.md, the dt table; 4 plant substeps cost 5x)
 MUSCLE_SUBSTEPS = 8
-CE_VELOCITIES = ("end_state", "implicit_step")  # neuromech.muscles.advance: the CE velocity reported
+CE_VELOCITIES = muscles.CE_VELOCITIES  # the CE velocity the muscles report (neuromech.muscles.advance)
 
 
 @struct.dataclass

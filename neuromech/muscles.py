@@ -20,6 +20,7 @@ from flax import struct
 
 from neuromech.body import Body, DEG
 
+CE_VELOCITIES = ("end_state", "implicit_step")  # what `advance` reports as the CE velocity (its docstring)
 F_GUARD = 1e-6  # smallest denominator A f_L + f_PE; A >= 0.01 keeps it >= ~5e-4 in the working range
 
 
@@ -174,8 +175,8 @@ def advance(mc: MtuConsts, ms: MuscleState, stim: jnp.ndarray, l_mtu: jnp.ndarra
     if ce_velocity == "implicit_step":
         v1, dv1 = jax.jvp(vel, (l_ce,), (jnp.ones_like(l_ce),))
         l_ce = l_ce - (l_ce - ms.l_ce - dt * v1) / (1.0 - dt * jnp.minimum(dv1, 0.0))
-    elif ce_velocity != "end_state":
-        raise ValueError(f"ce_velocity {ce_velocity!r} is not one of 'end_state', 'implicit_step'")
+    elif ce_velocity not in CE_VELOCITIES:
+        raise ValueError(f"ce_velocity {ce_velocity!r} is not one of {CE_VELOCITIES}")
     l_ce = jnp.maximum(l_ce, 0.05 * mc.l_opt)  # floor against collapse under extreme states
     v, fse, fl, fv = _velocity(mc, l_ce, l_mtu, act)
     if ce_velocity == "implicit_step":
